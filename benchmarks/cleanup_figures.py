@@ -38,13 +38,15 @@ from flex2anim.data.sample import SampleConfig, make_sample
 from flex2anim.inference import (
     RawPrediction,
     RunOptions,
+    answer_to_motion,
+    camera_root_positions,
     pelvis_image_units,
-    prediction_to_motion,
     reconstruct_joints,
     reliable_frames,
 )
 from flex2anim.kinematics import skeleton_points
 from flex2anim.normalize import model_inputs
+from flex2anim.refine import NetworkAnswer
 from flex2anim.skeleton import FOOT_JOINTS, NUM_JOINTS, Skeleton
 
 OFF = CleanupOptions(contact_smoothing=False, foot_lock=False, floor=False)
@@ -148,13 +150,16 @@ def main() -> None:
         focal = tuple(np.median(sample["focal_px"], axis=1) / sizes.max(axis=1))
         prediction = None if model is not None else _simulated_prediction(sample, rng)
         for label, cleanup in (("off", OFF), ("on", ON)):
-            options = RunOptions(focal=focal, reference_view=0, cleanup=cleanup)
+            options = RunOptions(focal=focal, reference_view=0, cleanup=cleanup, refine=None)
             if model is not None:
                 result = reconstruct_joints(model, joints, sizes[:, 0], sizes[:, 1], names, float(sample["fps"]), options)
             else:
                 inputs = np.stack([model_inputs(joints[k], *sizes[k]) for k in range(len(sizes))])
-                pelvis = pelvis_image_units(inputs, reliable_frames(joints[..., 2]))
-                result = prediction_to_motion(prediction, pelvis, names, float(sample["fps"]), 0, options)
+                reliable = reliable_frames(joints[..., 2])
+                positions = camera_root_positions(pelvis_image_units(inputs, reliable), prediction.root_depth, focal)
+                answer = NetworkAnswer(prediction.local_rotations, prediction.bone_lengths, prediction.root_rotations,
+                                       positions, prediction.contacts, reliable)
+                result = answer_to_motion(answer, names, float(sample["fps"]), 0, options)
             rows[label].append(_figures(result.motion, truth, sample["contacts"]))
     print(f"source: {source}; {len(clips)} clips x {args.frames} frames, 4 static cameras, detector noise; seed {args.seed}")
     print(f"{'clean-up':<10}{'skate cm/s':>12}{'floor pen. cm':>15}{'MPJPE mm':>10}{'global mm':>11}")

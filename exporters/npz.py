@@ -13,6 +13,13 @@ Keys (``T`` frames, ``P`` skeleton points, ``K`` views; see ``docs/formats.md``)
   ``R_cam_from_world @ (p_world - root_world)`` with ``R_cam_from_world = R_root_cam @ R_root_world^T``;
   ``root_camera`` ``(K, T, 3)`` the root in each camera frame, metres.  ``K = 0`` without camera tracks.
 * ``joints_world`` ``(T, 17, 3)`` the Human3.6M joints in the world, metres.
+* The cameras (:data:`CAMERA_KEYS`, ``K = 0`` without camera tracks): ``camera_rotations``
+  ``(K, T, 3, 3)`` world-from-camera and ``camera_positions`` ``(K, T, 3)`` camera centres in the
+  world, metres (implied by the world and per-camera roots, :func:`flex2anim.motion.camera_poses`);
+  ``focal`` ``(K,)`` focal lengths in image units (``f_px / max(width, height)``; NaN when unknown);
+  ``rig`` ``(K,)`` ``"static"``/``"moving"`` as the refinement modelled each camera (``""`` when not
+  refined); ``reprojection_px`` ``(K,)`` median reprojection error of the result in pixels (NaN when
+  not refined).  Files without these keys (written before they existed) still read.
 
 Reading a file back gives a :class:`MotionFile`: the `Motion` (the trailing leaf points become end
 sites; camera root rotations are recovered from ``joints_camera`` and ``joints_world``) and the
@@ -31,7 +38,7 @@ import numpy as np
 
 from flex2anim.atomic import atomic_write
 from flex2anim.errors import InputError
-from flex2anim.motion import CameraTracks, Motion
+from flex2anim.motion import CameraTracks, Motion, camera_poses
 from flex2anim.rotations import matrix_to_quat, quat_to_matrix
 from flex2anim.skeleton import H36M_POINTS, Skeleton
 
@@ -39,6 +46,8 @@ MOTION_KEYS: tuple[str, ...] = (
     "fps", "joint_names", "parents", "offsets", "rotations", "root_positions", "contacts",
     "view_names", "joints_camera", "root_camera", "joints_world",
 )
+#: Optional keys describing the cameras.
+CAMERA_KEYS: tuple[str, ...] = ("camera_rotations", "camera_positions", "focal", "rig", "reprojection_px")
 _JSON_DECIMALS = 6
 _NUM_H36M = len(H36M_POINTS)
 
@@ -94,7 +103,7 @@ def motion_to_arrays(motion: Motion) -> dict[str, np.ndarray]:
         joints_camera = camera_frame_points(motion)[:, :, _h36m_indices(skeleton)]
         root_camera = motion.cameras.root_positions
     contacts = np.zeros((frames, 2)) if motion.contacts is None else motion.contacts
-    return {
+    arrays = {
         "fps": np.float64(motion.fps),
         "joint_names": np.array(skeleton.joint_names + skeleton.end_site_names, dtype=str),
         "parents": np.array(skeleton.parents + skeleton.end_site_parents, dtype=np.int64),
@@ -106,6 +115,27 @@ def motion_to_arrays(motion: Motion) -> dict[str, np.ndarray]:
         "joints_camera": joints_camera.astype(np.float32),
         "root_camera": np.asarray(root_camera, dtype=np.float32),
         "joints_world": world.astype(np.float32),
+    }
+    arrays.update(_camera_arrays(motion))
+    return arrays
+
+
+def _camera_arrays(motion: Motion) -> dict[str, np.ndarray]:
+    """The :data:`CAMERA_KEYS` arrays of ``motion`` (``K = 0`` without camera tracks)."""
+    frames = motion.num_frames
+    cameras = motion.cameras
+    if cameras is None:
+        return {"camera_rotations": np.zeros((0, frames, 3, 3), np.float32), "camera_positions": np.zeros((0, frames, 3), np.float32),
+                "focal": np.zeros(0, np.float32), "rig": np.array([], dtype=str), "reprojection_px": np.zeros(0, np.float32)}
+    views = len(cameras.names)
+    rotations, centres = camera_poses(motion)
+    unknown = np.full(views, np.nan)
+    return {
+        "camera_rotations": rotations.astype(np.float32),
+        "camera_positions": centres.astype(np.float32),
+        "focal": np.asarray(unknown if cameras.focal is None else cameras.focal, dtype=np.float32),
+        "rig": np.array(cameras.rig or ("",) * views, dtype=str).reshape(views),
+        "reprojection_px": np.asarray(unknown if cameras.reprojection_px is None else cameras.reprojection_px, dtype=np.float32),
     }
 
 
@@ -170,7 +200,7 @@ def arrays_to_motion(arrays: Mapping[str, Any], path: str | Path) -> MotionFile:
             world_relative = data["joints_world"] - data["root_positions"][:, None]
             cam_from_world = _rotation_between_point_sets(world_relative[None], data["joints_camera"])
             root_cam = cam_from_world @ quat_to_matrix(local[:, 0] / np.linalg.norm(local[:, 0], axis=-1, keepdims=True))[None]
-            cameras = CameraTracks(views, matrix_to_quat(root_cam), data["root_camera"])
+            cameras = CameraTracks(views, matrix_to_quat(root_cam), data["root_camera"], **_camera_fields(arrays, num_views, path))
         fps = _numbers(arrays, "fps", path)
         if fps.shape != ():
             raise ValueError(f"'fps' must be one number, got shape {fps.shape}")
@@ -178,6 +208,23 @@ def arrays_to_motion(arrays: Mapping[str, Any], path: str | Path) -> MotionFile:
     except ValueError as error:
         raise InputError(str(error), path) from error
     return MotionFile(motion, data["joints_world"], data["joints_camera"])
+
+
+def _camera_fields(arrays: Mapping[str, Any], views: int, path: str | Path) -> dict[str, Any]:
+    """``focal``, ``rig`` and ``reprojection_px`` of a file (``None`` where absent or unknown)."""
+    fields: dict[str, Any] = {"focal": None, "rig": None, "reprojection_px": None}
+    for key in ("focal", "reprojection_px"):
+        if key in arrays:
+            value = _numbers(arrays, key, path)
+            if value.shape != (views,):
+                raise InputError(f"'{key}' must have shape ({views},), got {value.shape}", path)
+            fields[key] = None if np.isnan(value).all() else value
+    if "rig" in arrays:
+        rig = tuple(str(r) for r in np.asarray(arrays["rig"]).reshape(-1))
+        if len(rig) != views:
+            raise InputError(f"'rig' must name {views} views, got {len(rig)}", path)
+        fields["rig"] = rig if all(rig) else None
+    return fields
 
 
 def write_npz(motion: Motion, path: str | Path) -> None:

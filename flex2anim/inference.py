@@ -34,7 +34,8 @@ from flex2anim.cleanup import (
 )
 from flex2anim.errors import InputError
 from flex2anim.motion import CameraTracks, Motion
-from flex2anim.normalize import DEFAULT_FOCAL, model_inputs
+from flex2anim.normalize import DEFAULT_FOCAL, model_inputs, pixels_to_image_units
+from flex2anim.refine import NetworkAnswer, Refinement, RefineOptions, refine
 from flex2anim.rotations import matrix_to_quat, quat_make_continuous
 from flex2anim.skeleton import FOOT_JOINTS, INPUT_JOINT_NAMES, NUM_BONES, NUM_JOINTS, Skeleton
 from flex2anim.world import (
@@ -58,6 +59,8 @@ ROOT_MOTIONS = ("world", "in-place")
 MIN_RELIABLE_JOINTS = 6
 #: A per-view root depth this many times off its running median is an outlier.
 MAX_DEPTH_RATIO = 2.0
+#: Refinement needs this many views (one view gives no multi-view evidence to refine with).
+MIN_REFINE_VIEWS = 2
 _HIP_INPUTS = (INPUT_JOINT_NAMES.index("left_hip"), INPUT_JOINT_NAMES.index("right_hip"))
 _MIN_BONE_LENGTH = 1e-3
 
@@ -92,12 +95,14 @@ class RunOptions:
             confident view.
         root_motion: ``"world"`` or ``"in-place"`` (horizontal root translation removed).
         cleanup: the clean-up steps.
+        refine: the multi-view refinement (:mod:`flex2anim.refine`), ``None`` = the network's raw answer.
     """
 
     focal: float | tuple[float, ...] = DEFAULT_FOCAL
     reference_view: str | int | None = None
     root_motion: str = "world"
     cleanup: CleanupOptions = field(default_factory=CleanupOptions)
+    refine: RefineOptions | None = field(default_factory=RefineOptions)
 
     def __post_init__(self) -> None:
         focal = np.asarray(self.focal, dtype=np.float64)
@@ -115,11 +120,13 @@ class Reconstruction:
         motion: the cleaned-up motion, world frame Y up, floor at ``y = 0``, per-camera tracks set.
         reference_view: index of the view that defined the world frame.
         alignment: reference camera frame -> world.
+        refinement: what the refinement did, or ``None`` when it did not run.
     """
 
     motion: Motion
     reference_view: int
     alignment: WorldAlignment
+    refinement: Refinement | None = None
 
 
 def resolve_device(device: str) -> torch.device:
@@ -329,35 +336,79 @@ def _check_focal_count(options: RunOptions, views: int) -> None:
         raise InputError(f"{len(options.focal)} focal lengths given for {views} views")
 
 
-def prediction_to_motion(
-    prediction: RawPrediction,
-    pelvis: np.ndarray,
+def network_answer(
+    model: torch.nn.Module,
+    joints: np.ndarray,
+    widths: np.ndarray,
+    heights: np.ndarray,
+    focal: float | Sequence[float] | np.ndarray = DEFAULT_FOCAL,
+    device: torch.device | str = "cpu",
+    progress: Callable[[int], None] | None = None,
+) -> NetworkAnswer:
+    """The network on pixel keypoints, unreliable frames repaired, per-view roots in metres.
+
+    Args:
+        model: the FLEX network.
+        joints: ``(K, T, 19, 3)`` pixel ``x, y`` and confidence, ``skeleton.INPUT_JOINT_NAMES`` order.
+        widths, heights: ``(K,)`` image sizes in pixels.
+        focal: focal length(s) in image units for the per-view root depths.
+        device: where the network runs.
+        progress: called with frames done (see :func:`predict`).
+    """
+    joints = np.asarray(joints, dtype=np.float64)
+    confidences = np.nan_to_num(joints[..., 2])
+    # One view at a time (views are normalised independently): bounds the float64 temporaries.
+    inputs = np.stack([model_inputs(joints[k], widths[k], heights[k]) for k in range(len(joints))])
+    view_mask = confidences.reshape(len(joints), -1).max(axis=1) > 0
+    prediction = predict(model, inputs, view_mask, confidences.mean(axis=(0, 2)), device=device, progress=progress)
+    reliable = reliable_frames(confidences, prediction.root_depth)
+    prediction = repair_prediction(prediction, reliable)
+    positions = camera_root_positions(pelvis_image_units(inputs, reliable), prediction.root_depth, focal)
+    return NetworkAnswer(
+        local_rotations=prediction.local_rotations, bone_lengths=prediction.bone_lengths,
+        root_rotations=prediction.root_rotations, root_positions=positions, contacts=prediction.contacts,
+        reliable=reliable,
+    )
+
+
+def image_unit_keypoints(joints: np.ndarray, widths: np.ndarray, heights: np.ndarray) -> np.ndarray:
+    """``(K, T, N, 3)`` pixel keypoints as image units ``(u, v)`` and confidence (refinement's input)."""
+    joints = np.asarray(joints, dtype=np.float64)
+    uv = pixels_to_image_units(np.nan_to_num(joints[..., :2]), widths[:, None, None], heights[:, None, None])
+    return np.concatenate([uv, np.nan_to_num(joints[..., 2:3])], axis=-1)
+
+
+def answer_to_motion(
+    answer: NetworkAnswer,
     view_names: tuple[str, ...],
     fps: float,
     reference_view: int,
     options: RunOptions,
+    refinement: Refinement | None = None,
 ) -> Reconstruction:
-    """Assemble, align and clean up the motion from the network's outputs.
+    """Assemble, align and clean up the motion from the network's (or the refined) answer.
 
     Args:
-        prediction: the raw outputs for ``K`` views and ``T`` frames.
-        pelvis: ``(K, T, 2)`` 2D pelvis in image units (:func:`pelvis_image_units`).
+        answer: local rotations, bone lengths and per-view root tracks for ``K`` views and ``T`` frames.
         view_names: ``K`` names.
         fps: frame rate.
         reference_view: index of the view that defines the world frame.
         options: focal length, root motion and clean-up.
+        refinement: the refinement that produced ``answer``, if any (its focal lengths, rigs and
+            reprojection errors go into the camera tracks).
     """
     cleanup = options.cleanup
-    _check_focal_count(options, len(view_names))
-    skeleton = Skeleton.from_bone_lengths(np.maximum(prediction.bone_lengths.astype(np.float64), _MIN_BONE_LENGTH))
-    local = prediction.local_rotations
-    cam_rotations = prediction.root_rotations.astype(np.float64)
-    cam_positions = camera_root_positions(pelvis, prediction.root_depth, options.focal)
+    views = len(view_names)
+    _check_focal_count(options, views)
+    skeleton = Skeleton.from_bone_lengths(np.maximum(answer.bone_lengths.astype(np.float64), _MIN_BONE_LENGTH))
+    local = answer.local_rotations
+    cam_rotations = answer.root_rotations.astype(np.float64)
+    cam_positions = answer.root_positions.astype(np.float64)
     points = skeleton_points_chunked(
         skeleton, local, cam_positions[reference_view], root_rotations=cam_rotations[reference_view]
     )
     labels = contact_labels(
-        prediction.contacts, cleanup, points[:, list(FOOT_JOINTS)], sole_heights(points, skeleton, CAMERA_UP), fps
+        answer.contacts, cleanup, points[:, list(FOOT_JOINTS)], sole_heights(points, skeleton, CAMERA_UP), fps
     )
     alignment = fit_world_alignment(
         skeleton, local, cam_rotations[reference_view], cam_positions[reference_view], labels,
@@ -367,17 +418,21 @@ def prediction_to_motion(
     root_quat, root_positions = camera_to_world(alignment, cam_rotations[reference_view], cam_positions[reference_view])
     rotations = matrix_to_quat(local).astype(np.float64)
     rotations[:, 0] = root_quat
+    focal = np.broadcast_to(np.asarray(options.focal, dtype=np.float64), (views,))
     cameras = CameraTracks(
         names=tuple(view_names),
         root_rotations=quat_make_continuous(matrix_to_quat(cam_rotations), dim=1),
         root_positions=cam_positions,
+        focal=(focal if refinement is None else refinement.focal).astype(np.float64),
+        rig=None if refinement is None else refinement.rig,
+        reprojection_px=None if refinement is None else refinement.reprojection_px,
     )
     motion = Motion(
         skeleton=skeleton,
         rotations=quat_make_continuous(rotations, dim=0),
         root_positions=root_positions,
         fps=float(fps),
-        contacts=labels.astype(np.float64) if cleanup.contact_smoothing else prediction.contacts.astype(np.float64),
+        contacts=labels.astype(np.float64) if cleanup.contact_smoothing else answer.contacts.astype(np.float64),
         cameras=cameras,
     )
     if cleanup.foot_lock:
@@ -387,7 +442,7 @@ def prediction_to_motion(
     motion = smooth_motion_rotations(motion, cleanup.smooth_rotations)
     if options.root_motion == "in-place":
         motion = remove_horizontal_root_motion(motion)
-    return Reconstruction(motion=motion, reference_view=reference_view, alignment=alignment)
+    return Reconstruction(motion=motion, reference_view=reference_view, alignment=alignment, refinement=refinement)
 
 
 def reconstruct_joints(
@@ -401,7 +456,8 @@ def reconstruct_joints(
     device: torch.device | str = "cpu",
     progress: Callable[[int], None] | None = None,
 ) -> Reconstruction:
-    """The whole pipeline from pixel keypoints.
+    """The whole pipeline from pixel keypoints: network, refinement (when ``options.refine`` is set
+    and there are at least :data:`MIN_REFINE_VIEWS` views), motion, clean-up.
 
     Args:
         model: the FLEX network.
@@ -411,24 +467,24 @@ def reconstruct_joints(
         fps: frame rate.
         options: see :class:`RunOptions`.
         device: where the network runs.
-        progress: called with frames done (see :func:`predict`).
+        progress: called with frames done (see :func:`predict`; the refinement reports as many again).
     """
     options = options or RunOptions()
     _check_focal_count(options, len(view_names))
     joints = np.asarray(joints, dtype=np.float64)
-    confidences = np.nan_to_num(joints[..., 2])
     widths, heights = np.asarray(widths, dtype=np.float64), np.asarray(heights, dtype=np.float64)
-    # One view at a time (views are normalised independently): bounds the float64 temporaries.
-    inputs = np.stack([model_inputs(joints[k], widths[k], heights[k]) for k in range(len(view_names))])
-    reference = reference_view_index(tuple(view_names), confidences, options.reference_view)
-    view_mask = confidences.reshape(len(view_names), -1).max(axis=1) > 0
-    prediction = predict(
-        model, inputs, view_mask, confidences.mean(axis=(0, 2)), device=device, progress=progress
-    )
-    reliable = reliable_frames(confidences, prediction.root_depth)
-    prediction = repair_prediction(prediction, reliable)
-    pelvis = pelvis_image_units(inputs, reliable)
-    return prediction_to_motion(prediction, pelvis, tuple(view_names), fps, reference, options)
+    reference = reference_view_index(tuple(view_names), np.nan_to_num(joints[..., 2]), options.reference_view)
+    answer = network_answer(model, joints, widths, heights, options.focal, device=device, progress=progress)
+    refinement = None
+    if options.refine is not None and len(view_names) >= MIN_REFINE_VIEWS:
+        refinement = refine(
+            answer, image_unit_keypoints(joints, widths, heights), np.maximum(widths, heights), fps,
+            np.broadcast_to(np.asarray(options.focal, dtype=np.float64), (len(view_names),)), reference,
+            options.refine, device="cpu", progress=progress,
+        )
+        answer = replace(answer, local_rotations=refinement.local_rotations, bone_lengths=refinement.bone_lengths,
+                         root_rotations=refinement.root_rotations, root_positions=refinement.root_positions)
+    return answer_to_motion(answer, tuple(view_names), fps, reference, options, refinement)
 
 
 def reconstruct(

@@ -8,10 +8,25 @@ Units are those of the offsets and root translation (metres throughout the proje
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 import torch
 
 from flex2anim.skeleton import Skeleton
+
+
+@lru_cache(maxsize=16)
+def _levels(parents: tuple[int, ...]) -> tuple[list[tuple[list[int], list[int]]], list[int]]:
+    """The joints below the root grouped by depth: per level ``(joints, their parents' slots in the
+    level above)``, and each joint's slot in the levels concatenated in order."""
+    depth = [0] * len(parents)
+    for j in range(1, len(parents)):
+        depth[j] = depth[parents[j]] + 1
+    by_level = [[j for j in range(len(parents)) if depth[j] == d] for d in range(max(depth) + 1)]
+    levels = [(joints, [by_level[d - 1].index(parents[j]) for j in joints]) for d, joints in enumerate(by_level) if d > 0]
+    order = [j for joints in by_level for j in joints]
+    return levels, [order.index(j) for j in range(len(parents))]
 
 
 def forward_kinematics(
@@ -53,14 +68,16 @@ def forward_kinematics(
     else:
         root = torch.as_tensor(root_positions, dtype=rot.dtype, device=rot.device).expand(batch + (3,))
 
-    global_rot: list[torch.Tensor] = [rot[..., 0, :, :]]
-    positions: list[torch.Tensor] = [root]
-    for j in range(1, num):
-        p = parents[j]
-        positions.append(positions[p] + (global_rot[p] @ off[..., j, :, None])[..., 0])
-        global_rot.append(global_rot[p] @ rot[..., j, :, :])
-    pos = torch.stack(positions, dim=-2)
-    grot = torch.stack(global_rot, dim=-3)
+    # One batched step per tree level (a joint's parent is on the level above it).
+    levels, slot = _levels(tuple(parents))
+    level_rot = [rot[..., :1, :, :]]
+    level_pos = [root[..., None, :]]
+    for joints, parent_slots in levels:
+        parent_rot = level_rot[-1][..., parent_slots, :, :]
+        level_pos.append(level_pos[-1][..., parent_slots, :] + (parent_rot @ off[..., joints, :, None])[..., 0])
+        level_rot.append(parent_rot @ rot[..., joints, :, :])
+    pos = torch.cat(level_pos, dim=-2)[..., slot, :]
+    grot = torch.cat(level_rot, dim=-3)[..., slot, :, :]
     if as_numpy:
         return pos.numpy(), grot.numpy()
     return pos, grot

@@ -25,11 +25,17 @@ class CameraTracks:
         root_rotations: ``(K, T, 4)`` root rotation in each camera frame, XYZW.
         root_positions: ``(K, T, 3)`` root position in each camera frame, metres
             (x right, y down, z forward).
+        focal: ``(K,)`` focal lengths in image units (``f_px / max(width, height)``), or ``None``.
+        rig: ``K`` of ``"static"``/``"moving"`` when the cameras were estimated, else ``None``.
+        reprojection_px: ``(K,)`` median reprojection error of the result in each view, pixels, or ``None``.
     """
 
     names: tuple[str, ...]
     root_rotations: np.ndarray
     root_positions: np.ndarray
+    focal: np.ndarray | None = None
+    rig: tuple[str, ...] | None = None
+    reprojection_px: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         k = len(self.names)
@@ -37,6 +43,12 @@ class CameraTracks:
             raise ValueError(f"root_rotations must be ({k}, T, 4), got {self.root_rotations.shape}")
         if self.root_positions.shape != self.root_rotations.shape[:2] + (3,):
             raise ValueError(f"root_positions must be ({k}, T, 3), got {self.root_positions.shape}")
+        for name in ("focal", "reprojection_px"):
+            value = getattr(self, name)
+            if value is not None and np.shape(value) != (k,):
+                raise ValueError(f"{name} must be ({k},), got {np.shape(value)}")
+        if self.rig is not None and len(self.rig) != k:
+            raise ValueError(f"rig must name {k} views, got {len(self.rig)}")
 
 
 @dataclass(frozen=True)

@@ -71,7 +71,7 @@ def test_frames_with_too_few_detections_are_interpolated() -> None:
     raw = predict(StandInFlex(), inputs, np.ones(2, dtype=bool))
     assert raw.root_depth[1, 11] > 1e3
     assert not reliable_frames(np.ones((1, 30, 19)), np.where(np.arange(30) == 7, 50.0, 4.0)[None])[0, 7]
-    result = reconstruct_joints(StandInFlex(), joints, *sizes, ("a", "b"), 30.0, RunOptions(focal=focal))
+    result = reconstruct_joints(StandInFlex(), joints, *sizes, ("a", "b"), 30.0, RunOptions(focal=focal, refine=None))
     depth = result.motion.cameras.root_positions[1, :, 2]
     assert np.abs(depth[10:13] - depth[9]).max() < 0.1 * depth[9]
 
@@ -93,7 +93,7 @@ def test_reconstruction_has_world_frame_cameras_and_contacts() -> None:
     joints = _projected_joints(3, 60)
     focal = FOCAL_PX / max(WIDTH, HEIGHT)
     sizes = np.full(3, WIDTH), np.full(3, HEIGHT)
-    result = reconstruct_joints(StandInFlex(), joints, *sizes, ("a", "b", "c"), 60.0, RunOptions(focal=focal))
+    result = reconstruct_joints(StandInFlex(), joints, *sizes, ("a", "b", "c"), 60.0, RunOptions(focal=focal, refine=None))
     motion = result.motion
     assert result.reference_view == 0  # the most confident view
     assert motion.num_frames == 60 and motion.fps == 60.0

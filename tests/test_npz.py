@@ -11,7 +11,7 @@ import pytest
 from _synthetic_motion import camera_rigs, synthetic_motion
 import exporters.npz as npz_module
 from exporters import write_motion
-from exporters.npz import MOTION_KEYS, read_motion_file, write_json, write_npz
+from exporters.npz import CAMERA_KEYS, MOTION_KEYS, read_motion_file, write_json, write_npz
 from flex2anim.errors import InputError
 from flex2anim.motion import Motion
 from flex2anim.skeleton import H36M_INDICES, POINT_NAMES
@@ -29,7 +29,8 @@ def _shapes(points: int, views: int) -> dict[str, tuple[int, ...]]:
         "fps": (), "joint_names": (points,), "parents": (points,), "offsets": (points, 3),
         "rotations": (FRAMES, points, 4), "root_positions": (FRAMES, 3), "contacts": (FRAMES, 2),
         "view_names": (views,), "joints_camera": (views, FRAMES, 17, 3), "root_camera": (views, FRAMES, 3),
-        "joints_world": (FRAMES, 17, 3),
+        "joints_world": (FRAMES, 17, 3), "camera_rotations": (views, FRAMES, 3, 3),
+        "camera_positions": (views, FRAMES, 3), "focal": (views,), "rig": (views,), "reprojection_px": (views,),
     }
 
 
@@ -38,7 +39,7 @@ def test_npz_keys_shapes_and_values(motion, tmp_path):
     write_npz(motion, path)
     with np.load(path, allow_pickle=False) as archive:
         arrays = {key: archive[key] for key in archive.files}
-    assert tuple(sorted(arrays)) == tuple(sorted(MOTION_KEYS))
+    assert tuple(sorted(arrays)) == tuple(sorted(MOTION_KEYS + CAMERA_KEYS))
     assert {key: value.shape for key, value in arrays.items()} == _shapes(len(POINT_NAMES), VIEWS)
     assert list(arrays["joint_names"]) == list(POINT_NAMES)
     assert list(arrays["view_names"]) == ["cam0", "cam1", "cam2"]
@@ -54,6 +55,24 @@ def test_npz_keys_shapes_and_values(motion, tmp_path):
     np.testing.assert_allclose(arrays["root_camera"], motion.cameras.root_positions, atol=1e-5)
     np.testing.assert_allclose(np.linalg.norm(arrays["rotations"], axis=-1), 1.0, atol=1e-6)
     assert np.all(arrays["rotations"][:, motion.skeleton.num_joints:] == [0, 0, 0, 1])  # end sites
+    world_from_cam_file = arrays["camera_rotations"]
+    for k in range(VIEWS):  # the stored cameras see the world root where the camera tracks say
+        root_in_cam = np.einsum("tji,tj->ti", world_from_cam_file[k], motion.root_positions - arrays["camera_positions"][k])
+        np.testing.assert_allclose(root_in_cam, motion.cameras.root_positions[k], atol=1e-4)
+    assert np.isnan(arrays["focal"]).all() and list(arrays["rig"]) == ["", "", ""]  # not estimated
+
+
+def test_refined_camera_fields_round_trip(motion, tmp_path):
+    from dataclasses import replace
+
+    cameras = replace(motion.cameras, focal=np.array([0.9, 1.0, 1.1]), rig=("static", "moving", "static"),
+                      reprojection_px=np.array([4.0, 5.5, 6.0]))
+    path = tmp_path / "clip.npz"
+    write_npz(replace(motion, cameras=cameras), path)
+    back = read_motion_file(path).motion.cameras
+    np.testing.assert_allclose(back.focal, cameras.focal, rtol=1e-6)
+    np.testing.assert_allclose(back.reprojection_px, cameras.reprojection_px, rtol=1e-6)
+    assert back.rig == cameras.rig
 
 
 @pytest.mark.parametrize("suffix", [".npz", ".json"])
@@ -78,7 +97,7 @@ def test_json_holds_exactly_the_keys(motion, tmp_path):
     write_json(motion, path)
     text = path.read_text()
     document = json.loads(text)
-    assert sorted(document) == sorted(MOTION_KEYS)
+    assert sorted(document) == sorted(MOTION_KEYS + CAMERA_KEYS)
     assert re.search(r"\.\d{7,}", text) is None  # numbers rounded to 6 decimals
     shapes = {key: np.asarray(value).shape for key, value in document.items()}
     assert shapes == _shapes(len(POINT_NAMES), VIEWS)

@@ -28,6 +28,7 @@ from flex2anim.errors import InputError
 if TYPE_CHECKING:
     from flex2anim.inference import Reconstruction
     from flex2anim.keypoints import KeypointClip
+    from flex2anim.refine import RefineOptions
 
 #: Extension (lower case, no dot) -> what it is.
 FORMATS: dict[str, str] = {
@@ -110,6 +111,33 @@ def parse_focal(text: str) -> float | tuple[float, ...]:
     return values[0] if len(values) == 1 else values
 
 
+def refine_options_from_cli(rig: str, iterations: int | None, seconds: float | None, focal_given: bool) -> "RefineOptions":
+    """The refinement settings of ``run``'s options (``--rig``, ``--refine-iterations``, ``--refine-time``,
+    and ``--focal``, which holds the focal lengths fixed)."""
+    from flex2anim.refine import RefineOptions
+
+    rigs = tuple(part.strip().lower() for part in rig.split(","))
+    settings: dict = {"rig": rigs[0] if len(rigs) == 1 else rigs, "focal_fixed": focal_given, "time_budget": seconds}
+    if iterations is not None:
+        settings["iterations"] = iterations
+    return RefineOptions(**settings)
+
+
+def refinement_summary(reconstruction: "Reconstruction", clip: "KeypointClip") -> list[str]:
+    """One line per view: rig, focal length, median reprojection error; and the refinement's notes."""
+    result = reconstruction.refinement
+    if result is None:
+        return []
+    lines = list(result.notes)
+    state = "refined" if result.refined else "not refined (network's answer kept)"
+    lines.append(f"{state} in {result.seconds:.1f} s")
+    for k, view in enumerate(clip.views):
+        flag = ", down-weighted" if k in result.flagged else ""
+        lines.append(f"view {view.name}: {result.rig[k]}, focal {result.focal[k]:.2f}, median reprojection "
+                     f"{result.reprojection_px[k]:.1f} px (network alone {result.raw_reprojection_px[k]:.1f} px){flag}")
+    return lines
+
+
 class _Staging:
     """Hidden folders beside the targets; :meth:`commit` moves the files into place."""
 
@@ -158,7 +186,6 @@ def write_outputs(
     staging: _Staging,
     units: str,
     per_camera: bool,
-    focal: float | tuple[float, ...],
 ) -> None:
     """Write one reconstruction to each output (staged), with per-camera variants when asked.
 
@@ -180,7 +207,7 @@ def write_outputs(
                     view_path = staging.path_for(per_camera_bvh_path(path, name))
                     write_motion(camera_view_motion(motion, index), view_path, units=units)
         elif fmt in ("glb", "gltf"):
-            write_motion(motion, target, per_camera=per_camera, camera_poses=camera_poses(motion), focal=focal,
+            write_motion(motion, target, per_camera=per_camera, camera_poses=camera_poses(motion), focal=motion.cameras.focal,
                          image_sizes=[(view.width, view.height) for view in clip.views])
         elif fmt in ("npz", "json"):
             write_motion(motion, target)
@@ -219,11 +246,18 @@ def write_outputs(
 @click.option("--no-floor", is_flag=True, help="No floor-plane fit and no floor clamping: up is the reference camera's up.")
 @click.option("--smooth-rotations", type=float, default=0.0, show_default=True, metavar="SIGMA",
               help="Gaussian smoothing of rotations, sigma in frames (0 = off).")
+@click.option("--no-refine", is_flag=True, help="The network's raw answer: no multi-view refinement (see docs/run.md).")
+@click.option("--rig", default="auto", show_default=True,
+              help="Refinement camera model: auto, static or moving; one for all views or one per view comma-separated.")
+@click.option("--refine-iterations", type=int, default=None, metavar="N",
+              help="Refinement optimisation steps (default 200).")
+@click.option("--refine-time", type=float, default=None, metavar="SECONDS", help="Refinement time budget per clip.")
 @click.option("--preview", type=click.Path(path_type=Path), help="Also render a preview (.png contact sheet, .gif/.mp4 animation).")
 def run(inputs: tuple[Path, ...], outputs: tuple[Path, ...], out_dir: Path | None, formats: str | None,
         model_path: Path | None, device: str, units: str, fps: float | None, layout: str | None, width: int | None,
         height: int | None, focal: str | None, reference_view: str | None, root_motion: str, per_camera: bool,
         no_contact_smoothing: bool, no_foot_lock: bool, no_floor: bool, smooth_rotations: float,
+        no_refine: bool, rig: str, refine_iterations: int | None, refine_time: float | None,
         preview: Path | None) -> None:
     """Reconstruct animation files from multi-view 2D keypoints.
 
@@ -245,7 +279,9 @@ def run(inputs: tuple[Path, ...], outputs: tuple[Path, ...], out_dir: Path | Non
     jobs = plan_jobs(inputs, outputs, out_dir, formats, preview)
     if smooth_rotations < 0:
         raise InputError(f"--smooth-rotations must not be negative, got {smooth_rotations}")
+    refine_options = None if no_refine else refine_options_from_cli(rig, refine_iterations, refine_time, focal is not None)
     options = RunOptions(
+        refine=refine_options,
         focal=DEFAULT_FOCAL if focal is None else parse_focal(focal),
         reference_view=reference_view,
         root_motion=root_motion,
@@ -267,7 +303,9 @@ def run(inputs: tuple[Path, ...], outputs: tuple[Path, ...], out_dir: Path | Non
         with tqdm(total=total, desc="flex2anim run", unit="frame", disable=not show, file=sys.stderr) as bar:
             for job, clip in zip(jobs, clips):
                 reconstruction = reconstruct(clip, model, options, device=torch_device, progress=bar.update)
-                write_outputs(reconstruction, clip, job.outputs, staging, units, per_camera, options.focal)
+                for line in refinement_summary(reconstruction, clip):
+                    click.echo(f"flex2anim: {clip.source}: {line}", err=True)
+                write_outputs(reconstruction, clip, job.outputs, staging, units, per_camera)
         written = staging.commit()
     except BaseException:
         staging.discard()

@@ -194,6 +194,27 @@ def flex_limb_points(model: torch.nn.Module, joints: np.ndarray, widths: np.ndar
     return points[:, :, list(metrics.EVAL_POINTS)][:, :, _LIMB_INPUT]
 
 
+def flex_refined_limb_points(
+    model: torch.nn.Module, joints: np.ndarray, widths: np.ndarray, heights: np.ndarray, fps: float,
+    options: "RefineOptions | None" = None,
+) -> tuple[np.ndarray, "Refinement"]:
+    """``(K, T, 12, 3)`` root-relative camera-frame limb joints after the multi-view refinement
+    (default focal, reference view 0; no calibration involved), and the refinement itself."""
+    from flex2anim.inference import image_unit_keypoints, network_answer
+    from flex2anim.normalize import DEFAULT_FOCAL
+    from flex2anim.refine import body_points, refine
+
+    device = next(model.parameters()).device
+    answer = network_answer(model, joints, widths, heights, DEFAULT_FOCAL, device=device)
+    result = refine(answer, image_unit_keypoints(joints, widths, heights), np.maximum(widths, heights), fps,
+                    np.full(len(joints), DEFAULT_FOCAL), 0, options)
+    with torch.no_grad():
+        body = body_points(torch.as_tensor(result.local_rotations, dtype=torch.float64),
+                           torch.as_tensor(result.bone_lengths, dtype=torch.float64)).numpy()
+    limbs = body[:, list(metrics.EVAL_POINTS)][:, _LIMB_INPUT]
+    return np.einsum("ktij,tpj->ktpi", result.root_rotations, limbs), result
+
+
 def _scores(pred_cam: np.ndarray | None, pred_world: np.ndarray | None, reference: np.ndarray, calibration: Calibration, views: int):
     """PA-MPJPE and hip-relative camera-frame MPJPE (mm) of camera-frame or world predictions."""
     ref_cam = calibration.to_camera(reference)[:views]

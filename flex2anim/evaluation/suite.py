@@ -213,6 +213,32 @@ def flex_method(model: torch.nn.Module, device: torch.device | str = "cpu", firs
     return run
 
 
+def flex_refined_method(model: torch.nn.Module, device: torch.device | str = "cpu", options: "RefineOptions | None" = None) -> Method:
+    """The FLEX network on all views, then the self-calibrating refinement (:mod:`flex2anim.refine`)
+    with no camera given: the default focal length as the start, the reference view 0."""
+    from flex2anim.inference import image_unit_keypoints, network_answer
+    from flex2anim.normalize import DEFAULT_FOCAL
+    from flex2anim.refine import RefineOptions, body_points, refine
+
+    options = options or RefineOptions()
+
+    def run(sample: Sample, rng: np.random.Generator) -> MethodOutput:
+        start = time.perf_counter()
+        joints = np.asarray(sample["keypoints_px"], dtype=np.float64)
+        size = np.asarray(sample["image_size"], dtype=np.float64)
+        views = len(joints)
+        answer = network_answer(model, joints, size[:, 0], size[:, 1], DEFAULT_FOCAL, device=device)
+        result = refine(answer, image_unit_keypoints(joints, size[:, 0], size[:, 1]), size.max(-1),
+                        float(sample.get("fps", 30.0)), np.full(views, DEFAULT_FOCAL), 0, options)
+        with torch.no_grad():
+            body = body_points(torch.as_tensor(result.local_rotations, dtype=torch.float64),
+                               torch.as_tensor(result.bone_lengths, dtype=torch.float64)).numpy()[:, _EVAL]
+        points = np.einsum("ktij,tpj->ktpi", result.root_rotations, body) + result.root_positions[:, :, None]
+        return MethodOutput(points, answer.contacts.astype(np.float64), result.root_rotations, time.perf_counter() - start)
+
+    return run
+
+
 def default_methods(model: torch.nn.Module | None, device: torch.device | str = "cpu", ik: bool = True) -> list[MethodSpec]:
     """The methods of the benchmark, FLEX first (left out without a model), IK optional (slow)."""
     specs = []

@@ -1,0 +1,701 @@
+"""Self-calibrating multi-view refinement: the network's answer as the start, every view's 2D keypoints
+as the evidence.
+
+The network predicts a body shared by all views (local joint rotations, one symmetric set of bone
+lengths) and, per view, the root as that camera sees it.  From these, this module builds a small
+bundle adjustment in which the person is the calibration object:
+
+* **Parameters**: the shared local joint rotations of every frame; the symmetric bone lengths (one
+  set per clip, their geometric mean fixed: absolute scale is not observable without calibration, so
+  the network's body size is kept); the world root trajectory (rotation, position); per view a camera
+  (world-from-camera rotation and centre; one pose for a *static* view, one per frame for a *moving*
+  view) and a focal length in image units (fixed when given).  Rotations are parametrised as
+  axis-angle corrections ``R = R_0 exp([delta])`` of their initial values.
+* **Objective** (a MAP estimate; every term is a squared error divided by its expected spread):
+  confidence-weighted robust (Geman-McClure) reprojection error of all input joints in all views,
+  perspective projection in image units; priors keeping the joint rotations, the per-view root
+  rotations and the bone lengths near the network's; the focal lengths near their prior; joint and
+  camera accelerations small; feet with a high contact probability not sliding (static rigs only).
+* **Robustness**: the robust scale is annealed from large to small (graduated non-convexity); a view
+  whose residual stays far above the others' is flagged and down-weighted; the result is kept only if
+  it explains the 2D better than the network's own answer, else the network's answer is returned.
+
+World frame of the result: the reference view's camera frame as the network saw it at the start
+(x right, y down, z forward, metres); :mod:`flex2anim.world` levels it afterwards.  The refined body
+and the refined cameras come back as per-view root tracks, the network's output format, so the rest of
+the pipeline is the same with or without refinement.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from typing import Callable, Sequence
+
+import numpy as np
+import torch
+
+from flex2anim.camera import cameras_to_root_tracks, project, root_tracks_to_cameras, world_to_camera
+from flex2anim.errors import InputError
+from flex2anim.kinematics import end_site_positions, forward_kinematics
+from flex2anim.skeleton import (
+    END_SITE_PARENTS, FOOT_JOINTS, INPUT_INDICES, NUM_BONES, NUM_JOINTS, PARENTS, bone_lengths_to_offsets,
+)
+
+RIGS = ("auto", "static", "moving")
+#: A view whose implied camera wanders more than this relative to the reference view is moving (``auto``).
+AUTO_MAX_ROTATION_DEG = 6.0
+AUTO_MAX_CENTRE_FRACTION = 0.10
+
+
+@dataclass(frozen=True)
+class RefineOptions:
+    """Settings of :func:`refine`.
+
+    Attributes:
+        rig: ``"auto"``, ``"static"`` or ``"moving"``, one for all views or one per view.
+        iterations: optimisation steps of the joint stage (the camera-only warm-up adds a quarter).
+        time_budget: stop early after this many seconds (``None``: no limit).
+        focal_fixed: focal lengths are held at their initial value (the user gave them).
+        focal_prior_sigma: spread of the focal prior, in log units.
+        noise_px: expected 2D detection noise, in image units of the long side (0.005 = ~10 px at 1920).
+        robust_start, robust_end: the Geman-McClure scale at the start and the end of the annealing,
+            image units.
+        rotation_sigma: spread of the joint rotations around the network's, radians.
+        root_rotation_sigma: spread of each view's root rotation around the network's, radians.
+        bone_sigma: spread of the bone lengths around the network's, log units.
+        acceleration_sigma: joint acceleration spread, metres / s^2.
+        camera_acceleration_sigma: moving cameras' centre acceleration spread, metres / s^2 (rotation:
+            the same number in radians / s^2).
+        contact_sigma: foot speed spread in contact, metres / s.
+        bad_view_ratio: a view whose median residual is this many times the other views' is flagged.
+        chunk_frames: longest window optimised at once; longer clips go in overlapping windows.
+        overlap_frames: frames shared by neighbouring windows (blended).
+        learning_rate: Adam step size (radians, metres, log units).
+    """
+
+    rig: str | tuple[str, ...] = "auto"
+    iterations: int = 200
+    time_budget: float | None = None
+    focal_fixed: bool = False
+    focal_prior_sigma: float = 0.3
+    noise_px: float = 0.005
+    robust_start: float = 0.06
+    robust_end: float = 0.01
+    rotation_sigma: float = 0.35
+    root_rotation_sigma: float = 0.5
+    bone_sigma: float = 0.15
+    acceleration_sigma: float = 30.0
+    camera_acceleration_sigma: float = 3.0
+    contact_sigma: float = 0.1
+    bad_view_ratio: float = 3.0
+    chunk_frames: int = 1500
+    overlap_frames: int = 60
+    learning_rate: float = 0.02
+
+    def __post_init__(self) -> None:
+        rigs = (self.rig,) if isinstance(self.rig, str) else tuple(self.rig)
+        bad = [r for r in rigs if r not in RIGS]
+        if bad or not rigs:
+            raise InputError(f"rig must be one of {', '.join(RIGS)} (one, or one per view), got {self.rig!r}")
+        if self.iterations < 0:
+            raise InputError(f"refinement iterations must not be negative, got {self.iterations}")
+        if self.time_budget is not None and not self.time_budget > 0:
+            raise InputError(f"refinement time budget must be positive, got {self.time_budget}")
+        if self.chunk_frames < 2 * self.overlap_frames + 2:
+            raise ValueError("chunk_frames must exceed twice overlap_frames")
+
+    def rigs_for(self, views: int) -> tuple[str, ...]:
+        """The rig setting of each of ``views`` views."""
+        rigs = (self.rig,) * views if isinstance(self.rig, str) else tuple(self.rig)
+        if len(rigs) != views:
+            raise InputError(f"{len(rigs)} rig settings given for {views} views")
+        return rigs
+
+
+@dataclass(frozen=True)
+class NetworkAnswer:
+    """What the refinement starts from: the network's answer for ``K`` views and ``T`` frames.
+
+    Attributes:
+        local_rotations: ``(T, J, 3, 3)`` shared local rotations (joint 0 ignored).
+        bone_lengths: ``(NUM_BONES,)`` metres.
+        root_rotations: ``(K, T, 3, 3)`` the root's rotation in each camera frame.
+        root_positions: ``(K, T, 3)`` the root's position in each camera frame, metres.
+        contacts: ``(T, 2)`` foot contact probabilities (left, right).
+        reliable: ``(K, T)`` bool, the frames whose per-view outputs can be trusted.
+    """
+
+    local_rotations: np.ndarray
+    bone_lengths: np.ndarray
+    root_rotations: np.ndarray
+    root_positions: np.ndarray
+    contacts: np.ndarray
+    reliable: np.ndarray
+
+
+@dataclass(frozen=True)
+class Refinement:
+    """The refined clip, in the network's output format plus the cameras.
+
+    Attributes:
+        local_rotations: ``(T, J, 3, 3)``.
+        bone_lengths: ``(NUM_BONES,)`` metres.
+        root_rotations: ``(K, T, 3, 3)`` root rotation in each camera frame.
+        root_positions: ``(K, T, 3)`` root position in each camera frame, metres.
+        camera_rotations: ``(K, T, 3, 3)`` world-from-camera, in the refinement's world (the
+            reference camera's initial frame).
+        camera_positions: ``(K, T, 3)`` camera centres in that world, metres.
+        focal: ``(K,)`` focal lengths in image units.
+        rig: ``K`` of ``"static"``/``"moving"``.
+        reprojection_px: ``(K,)`` median reprojection error of the result, pixels.
+        raw_reprojection_px: ``(K,)`` the same for the network's own answer (each view with its own root).
+        flagged: views that fitted much worse than the others (down-weighted).
+        refined: ``False`` when the fit was rejected and the network's answer is returned.
+        seconds: time taken.
+        notes: one line per decision worth telling the user.
+    """
+
+    local_rotations: np.ndarray
+    bone_lengths: np.ndarray
+    root_rotations: np.ndarray
+    root_positions: np.ndarray
+    camera_rotations: np.ndarray
+    camera_positions: np.ndarray
+    focal: np.ndarray
+    rig: tuple[str, ...]
+    reprojection_px: np.ndarray
+    raw_reprojection_px: np.ndarray
+    flagged: tuple[int, ...]
+    refined: bool
+    seconds: float
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+
+# ----------------------------------------------------------------------------------------------
+# Small pure-torch pieces.
+
+
+def rotvec_to_matrix(rotvec: torch.Tensor) -> torch.Tensor:
+    """``(..., 3)`` axis-angle (radians) to ``(..., 3, 3)`` rotation matrices (Rodrigues, safe at 0)."""
+    angle2 = (rotvec * rotvec).sum(-1, keepdim=True)[..., None]
+    small = angle2 < 1e-8
+    angle = angle2.clamp_min(1e-16).sqrt()
+    # sin(t)/t and (1 - cos t)/t^2 with their Taylor series near 0.
+    a = torch.where(small, 1.0 - angle2 / 6.0, torch.sin(angle) / angle)
+    b = torch.where(small, 0.5 - angle2 / 24.0, (1.0 - torch.cos(angle)) / angle2.clamp_min(1e-16))
+    x, y, z = rotvec.unbind(-1)
+    zero = torch.zeros_like(x)
+    skew = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], dim=-1).reshape(rotvec.shape[:-1] + (3, 3))
+    eye = torch.eye(3, dtype=rotvec.dtype, device=rotvec.device)
+    return eye + a * skew + b * (skew @ skew)
+
+
+def body_points(local_rotations: torch.Tensor, bone_lengths: torch.Tensor) -> torch.Tensor:
+    """``(T, J + E, 3)`` root-frame positions of the joints then end sites (root rotation ignored).
+
+    Args:
+        local_rotations: ``(T, J, 3, 3)``.
+        bone_lengths: ``(NUM_BONES,)`` metres.
+    """
+    offsets = bone_lengths_to_offsets(bone_lengths)
+    eye = torch.eye(3, dtype=local_rotations.dtype, device=local_rotations.device)
+    rotations = torch.cat([eye.expand_as(local_rotations[:, :1]), local_rotations[:, 1:]], dim=1)
+    joints, global_rot = forward_kinematics(rotations, offsets[:NUM_JOINTS], PARENTS)
+    ends = end_site_positions(joints, global_rot, END_SITE_PARENTS, offsets[NUM_JOINTS:])
+    return torch.cat([joints, ends], dim=-2)
+
+
+def geman_mcclure(squared: torch.Tensor, scale: float) -> torch.Tensor:
+    """Robust ``rho(e) = e^2 s^2 / (e^2 + s^2)`` of squared residuals ``e^2`` (``~e^2`` for small ``e``)."""
+    s2 = scale * scale
+    return squared * s2 / (squared + s2)
+
+
+def chordal_mean(rotations: np.ndarray, weights: np.ndarray | None = None, axis: int = 0) -> np.ndarray:
+    """Rotation average (the rotation nearest to the weighted mean matrix) along ``axis``.
+
+    Args:
+        rotations: ``(..., 3, 3)`` with the averaged axis at ``axis``.
+        weights: weights along that axis (broadcast), or ``None``.
+    """
+    rotations = np.moveaxis(np.asarray(rotations, dtype=np.float64), axis, 0)
+    w = np.ones(rotations.shape[0]) if weights is None else np.moveaxis(np.asarray(weights, dtype=np.float64), axis, 0)
+    w = w.reshape(w.shape + (1,) * (rotations.ndim - w.ndim))
+    mean = (rotations * w).sum(0)
+    u, _, vt = np.linalg.svd(mean)
+    d = np.sign(np.linalg.det(u @ vt))
+    u[..., :, -1] *= d[..., None]
+    return u @ vt
+
+
+def _angles_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    cos = (np.trace(np.swapaxes(a, -1, -2) @ b, axis1=-2, axis2=-1) - 1.0) / 2.0
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+# ----------------------------------------------------------------------------------------------
+# Initialisation.
+
+
+def implied_cameras(answer: NetworkAnswer, reference: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame camera poses in the reference camera's frame implied by the per-view root tracks:
+    ``((K, T, 3, 3) world-from-camera, (K, T, 3) centres)``."""
+    ref_rot = answer.root_rotations[reference][None].astype(np.float64)
+    ref_pos = answer.root_positions[reference][None].astype(np.float64)
+    return root_tracks_to_cameras(ref_rot, ref_pos, answer.root_rotations.astype(np.float64), answer.root_positions.astype(np.float64))
+
+
+def decide_rigs(answer: NetworkAnswer, reference: int, rigs: Sequence[str]) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """Resolve ``"auto"`` per view from how much the implied camera wanders relative to the reference.
+
+    A view is static when the median angle of its implied camera rotation from their mean is below
+    :data:`AUTO_MAX_ROTATION_DEG` and the median distance of its implied centre from their median is
+    below :data:`AUTO_MAX_CENTRE_FRACTION` of its distance to the person.  The reference view is static.
+
+    Returns:
+        ``(rigs, notes)``: the decision per view and one line per ``auto`` view saying why.
+    """
+    rotations, centres = implied_cameras(answer, reference)
+    out, notes = [], []
+    for k, rig in enumerate(rigs):
+        good = answer.reliable[k] & answer.reliable[reference]
+        if rig != "auto":
+            out.append(rig)
+            continue
+        if k == reference or good.sum() < 2:
+            out.append("static")
+            continue
+        mean = chordal_mean(rotations[k, good])
+        spread = float(np.median(_angles_deg(rotations[k, good], mean[None])))
+        distance = float(np.median(np.linalg.norm(answer.root_positions[k, good], axis=-1)))
+        wander = float(np.median(np.linalg.norm(centres[k, good] - np.median(centres[k, good], axis=0), axis=-1)))
+        moving = spread > AUTO_MAX_ROTATION_DEG or wander > AUTO_MAX_CENTRE_FRACTION * max(distance, 1e-6)
+        out.append("moving" if moving else "static")
+        notes.append(f"view {k}: {'moving' if moving else 'static'} (implied camera wanders {spread:.1f} deg, "
+                     f"{100.0 * wander / max(distance, 1e-6):.0f} % of its distance)")
+    return tuple(out), tuple(notes)
+
+
+# ----------------------------------------------------------------------------------------------
+# The objective.
+
+
+@dataclass
+class _Problem:
+    """Tensors of one optimisation window (float32 on ``device``)."""
+
+    uv: torch.Tensor  # (K, T, N, 2) observations, image units
+    weight: torch.Tensor  # (K, T, N) confidences x view weights
+    pixel_scale: torch.Tensor  # (K,) long side in pixels
+    local0: torch.Tensor  # (T, J, 3, 3)
+    bones0: torch.Tensor  # (NUM_BONES,)
+    root_rot0: torch.Tensor  # (T, 3, 3) world root
+    root_pos0: torch.Tensor  # (T, 3)
+    cam_rot0: torch.Tensor  # (K, T or 1, 3, 3)
+    cam_pos0: torch.Tensor  # (K, T or 1, 3)
+    net_root_cam: torch.Tensor  # (K, T, 3, 3) the network's root rotation in each camera
+    net_reliable: torch.Tensor  # (K, T) float
+    contacts: torch.Tensor  # (T, 2)
+    moving: torch.Tensor  # (K,) bool
+    focal0: torch.Tensor  # (K,)
+    fps: float
+
+
+class _Parameters(torch.nn.Module):
+    """The free variables: corrections of every initial value."""
+
+    def __init__(self, problem: _Problem) -> None:
+        super().__init__()
+        frames, joints = problem.local0.shape[:2]
+        views = problem.uv.shape[0]
+        cam_frames = problem.cam_rot0.shape[1]
+        zeros = lambda *shape: torch.nn.Parameter(torch.zeros(*shape, dtype=problem.uv.dtype, device=problem.uv.device))  # noqa: E731
+        self.local = zeros(frames, joints - 1, 3)
+        self.bones = zeros(NUM_BONES)
+        self.root_rot = zeros(frames, 3)
+        self.root_pos = zeros(frames, 3)
+        self.cam_rot = zeros(views, cam_frames, 3)
+        self.cam_pos = zeros(views, cam_frames, 3)
+        self.log_focal = zeros(views)
+
+
+def _state(params: _Parameters, problem: _Problem) -> dict[str, torch.Tensor]:
+    """The current rotations, lengths, points and cameras."""
+    local = torch.cat([problem.local0[:, :1], problem.local0[:, 1:] @ rotvec_to_matrix(params.local)], dim=1)
+    bones = problem.bones0 * torch.exp(params.bones - params.bones.mean())
+    root_rot = problem.root_rot0 @ rotvec_to_matrix(params.root_rot)
+    root_pos = problem.root_pos0 + params.root_pos
+    # A static view among moving ones keeps one pose: its per-frame corrections are tied to their mean.
+    still = ~problem.moving[:, None, None]
+    cam_rot = problem.cam_rot0 @ rotvec_to_matrix(torch.where(still, params.cam_rot.mean(1, keepdim=True), params.cam_rot))
+    cam_pos = problem.cam_pos0 + torch.where(still, params.cam_pos.mean(1, keepdim=True), params.cam_pos)
+    body = body_points(local, bones)
+    world = body @ root_rot.transpose(-1, -2) + root_pos[:, None]
+    return {"local": local, "bones": bones, "root_rot": root_rot, "root_pos": root_pos, "cam_rot": cam_rot,
+            "cam_pos": cam_pos, "focal": problem.focal0 * torch.exp(params.log_focal), "world": world}
+
+
+def _reprojection(state: dict[str, torch.Tensor], problem: _Problem) -> torch.Tensor:
+    """``(K, T, N)`` squared reprojection errors, image units squared."""
+    inputs = state["world"][:, list(INPUT_INDICES)]
+    in_cam = world_to_camera(inputs[None], state["cam_rot"], state["cam_pos"])
+    uv = project(in_cam, state["focal"][:, None])
+    return ((uv - problem.uv) ** 2).sum(-1)
+
+
+def _second_difference(x: torch.Tensor, dim: int) -> torch.Tensor:
+    n = x.shape[dim]
+    if n < 3:
+        return x.new_zeros(())
+    return x.narrow(dim, 2, n - 2) - 2 * x.narrow(dim, 1, n - 2) + x.narrow(dim, 0, n - 2)
+
+
+def _objective(params: _Parameters, problem: _Problem, options: RefineOptions, robust: float) -> torch.Tensor:
+    """The MAP objective per frame (a sum of squared normalised errors divided by ``T``)."""
+    frames = problem.uv.shape[1]
+    state = _state(params, problem)
+    noise2 = options.noise_px**2
+    data = (problem.weight * geman_mcclure(_reprojection(state, problem), robust)).sum() / noise2
+    # The network's answer as the prior.
+    root_cam = state["cam_rot"].transpose(-1, -2) @ state["root_rot"][None]
+    root_dev = ((root_cam - problem.net_root_cam) ** 2).sum((-1, -2)) / 2.0  # ~ angle^2
+    prior = (problem.net_reliable * root_dev).sum() / options.root_rotation_sigma**2
+    prior = prior + (params.local**2).sum() / options.rotation_sigma**2
+    bones = params.bones - params.bones.mean()
+    prior = prior + (bones**2).sum() / options.bone_sigma**2
+    if not options.focal_fixed:
+        prior = prior + (params.log_focal**2).sum() / options.focal_prior_sigma**2
+    # Smoothness (accelerations in units per second^2).
+    rate2 = problem.fps**2
+    accel = _second_difference(state["world"], 0) * rate2
+    prior = prior + (accel**2).sum() / options.acceleration_sigma**2
+    moving = problem.moving
+    if problem.cam_rot0.shape[1] > 1 and bool(moving.any()):
+        cam_acc = (_second_difference(state["cam_pos"][moving], 1) * rate2) ** 2
+        rot_acc = (_second_difference(state["cam_rot"][moving], 1) * rate2) ** 2
+        prior = prior + (cam_acc.sum() + rot_acc.sum() / 2.0) / options.camera_acceleration_sigma**2
+    if not bool(moving.any()):
+        feet = state["world"][:, list(FOOT_JOINTS)]
+        speed2 = ((feet[1:] - feet[:-1]) ** 2).sum(-1) * rate2
+        contact = torch.minimum(problem.contacts[1:], problem.contacts[:-1])
+        prior = prior + (contact * speed2).sum() / options.contact_sigma**2
+    # The gauge: the world root on average where it started.
+    gauge = (params.root_rot.mean(0) ** 2).sum() + (params.root_pos.mean(0) ** 2).sum()
+    return (data + prior) / frames + 1e3 * gauge
+
+
+# ----------------------------------------------------------------------------------------------
+# One window.
+
+
+def _medians_px(squared: np.ndarray, confidence: np.ndarray, pixel_scale: np.ndarray) -> np.ndarray:
+    """``(K,)`` median reprojection error of the observed joints, pixels."""
+    out = np.full(len(squared), np.nan)
+    for k in range(len(squared)):
+        seen = confidence[k] > 0
+        if seen.any():
+            out[k] = float(np.median(np.sqrt(squared[k][seen]))) * pixel_scale[k]
+    return out
+
+
+def _to_tensor(x: np.ndarray, device: torch.device) -> torch.Tensor:
+    return torch.as_tensor(np.asarray(x, dtype=np.float32), device=device)
+
+
+def _adam(params: _Parameters, names: Sequence[str], steps: int, loss_at: Callable[[float], torch.Tensor],
+          learning_rate: float, deadline: float | None) -> None:
+    """``steps`` Adam steps on the named parameters of ``loss_at(fraction done)``."""
+    optimiser = torch.optim.Adam([getattr(params, n) for n in names], lr=learning_rate)
+    for step in range(steps):
+        if deadline is not None and time.perf_counter() > deadline:
+            return
+        optimiser.zero_grad(set_to_none=True)
+        loss_at(step / max(steps - 1, 1)).backward()
+        optimiser.step()
+
+
+def _optimise(problem: _Problem, options: RefineOptions, deadline: float | None,
+              free_cameras: bool = True, free_focal: bool = True, free_bones: bool = True) -> _Parameters:
+    """Adam: the cameras and the root alone at the largest robust scale, then everything with the
+    robust scale annealed geometrically from ``robust_start`` to ``robust_end``."""
+    params = _Parameters(problem)
+    frozen = set()
+    if not free_cameras:
+        frozen |= {"cam_rot", "cam_pos"}
+    if not free_focal or options.focal_fixed:
+        frozen.add("log_focal")
+    if not free_bones:
+        frozen.add("bones")
+    free = [n for n, _ in params.named_parameters() if n not in frozen]
+    warm = [n for n in free if n in ("cam_rot", "cam_pos", "log_focal", "root_rot", "root_pos")]
+    start, end = options.robust_start, options.robust_end
+    _adam(params, warm, options.iterations // 4, lambda f: _objective(params, problem, options, start),
+          options.learning_rate, deadline)
+    _adam(params, free, options.iterations, lambda f: _objective(params, problem, options, start * (end / start) ** f),
+          options.learning_rate, deadline)
+    return params
+
+
+def _problem(
+    uv: np.ndarray, confidence: np.ndarray, pixel_scale: np.ndarray, answer: NetworkAnswer,
+    root_rot0: np.ndarray, root_pos0: np.ndarray, cam_rot0: np.ndarray, cam_pos0: np.ndarray,
+    focal0: np.ndarray, moving: np.ndarray, fps: float, device: torch.device,
+) -> _Problem:
+    t = lambda x: _to_tensor(x, device)  # noqa: E731
+    return _Problem(
+        uv=t(uv), weight=t(confidence), pixel_scale=t(pixel_scale), local0=t(answer.local_rotations),
+        bones0=t(answer.bone_lengths), root_rot0=t(root_rot0), root_pos0=t(root_pos0), cam_rot0=t(cam_rot0),
+        cam_pos0=t(cam_pos0), net_root_cam=t(answer.root_rotations), net_reliable=t(answer.reliable),
+        contacts=t(answer.contacts), moving=torch.as_tensor(moving, device=device), focal0=t(focal0), fps=float(fps),
+    )
+
+
+def _slice_answer(answer: NetworkAnswer, frames: slice) -> NetworkAnswer:
+    return NetworkAnswer(
+        answer.local_rotations[frames], answer.bone_lengths, answer.root_rotations[:, frames],
+        answer.root_positions[:, frames], answer.contacts[frames], answer.reliable[:, frames],
+    )
+
+
+def _initial_world(answer: NetworkAnswer, cam_rot: np.ndarray, cam_pos: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World root per frame averaged over the views through their initial cameras: ``((T, 3, 3), (T, 3))``."""
+    rot = cam_rot @ answer.root_rotations.astype(np.float64)  # (K, T, 3, 3)
+    pos = (cam_rot @ answer.root_positions.astype(np.float64)[..., None])[..., 0] + cam_pos
+    w = weights + 1e-6
+    return chordal_mean(rot, w, axis=0), (pos * w[..., None]).sum(0) / w.sum(0)[:, None]
+
+
+# ----------------------------------------------------------------------------------------------
+# The entry point.
+
+
+def refine(
+    answer: NetworkAnswer,
+    keypoints: np.ndarray,
+    pixel_scale: np.ndarray,
+    fps: float,
+    focal: np.ndarray,
+    reference: int,
+    options: RefineOptions | None = None,
+    device: torch.device | str = "cpu",
+    progress: Callable[[int], None] | None = None,
+) -> Refinement:
+    """Refine the network's answer against every view's 2D keypoints.
+
+    Args:
+        answer: the network's answer (:class:`NetworkAnswer`), ``K`` views, ``T`` frames.
+        keypoints: ``(K, T, N, 3)`` input joints in image units ``(u, v)`` and confidence
+            (``skeleton.INPUT_JOINT_NAMES`` order; missing joints have confidence 0).
+        pixel_scale: ``(K,)`` the long side of each image in pixels (to report errors in pixels).
+        fps: frame rate.
+        focal: ``(K,)`` initial focal lengths in image units (held fixed with ``options.focal_fixed``).
+        reference: the view whose initial camera frame is the refinement's world.
+        options: see :class:`RefineOptions`.
+        device: where the optimisation runs.
+        progress: called with the number of frames finished after each window.
+    """
+    options = options or RefineOptions()
+    start = time.perf_counter()
+    deadline = None if options.time_budget is None else start + options.time_budget
+    device = torch.device(device)
+    views, frames = answer.root_rotations.shape[:2]
+    keypoints = np.asarray(keypoints, dtype=np.float64)
+    if keypoints.shape[:2] != (views, frames):
+        raise ValueError(f"keypoints must be ({views}, {frames}, N, 3), got {keypoints.shape}")
+    uv = np.nan_to_num(keypoints[..., :2])
+    confidence = np.clip(np.nan_to_num(keypoints[..., 2]), 0.0, 1.0)
+    focal = np.broadcast_to(np.asarray(focal, dtype=np.float64), (views,)).copy()
+    rigs, notes = decide_rigs(answer, reference, options.rigs_for(views))
+    moving = np.array([r == "moving" for r in rigs])
+    raw_px = _raw_reprojection(answer, uv, confidence, pixel_scale, focal)
+
+    # Initial cameras in the reference camera's frame: static views averaged over their reliable frames.
+    rot_t, pos_t = implied_cameras(answer, reference)
+    good = answer.reliable & answer.reliable[reference][None]
+    cam_rot = rot_t.copy()
+    cam_pos = pos_t.copy()
+    for k in np.flatnonzero(~moving):
+        use = good[k] if good[k].sum() >= 1 else np.ones(frames, dtype=bool)
+        cam_rot[k] = chordal_mean(rot_t[k, use])[None]
+        cam_pos[k] = np.median(pos_t[k, use], axis=0)[None]
+    view_weight = np.ones(views)
+    flagged: list[int] = []
+    with torch.enable_grad():
+        # Static cameras, focal lengths and bones first on a subsample that fits one window.
+        stride = max(1, -(-frames // options.chunk_frames))
+        if stride > 1:
+            sub = slice(0, frames, stride)
+            sub_answer = _slice_answer(answer, sub)
+            result = _solve_window(sub_answer, uv[:, sub], confidence[:, sub], pixel_scale, cam_rot[:, sub], cam_pos[:, sub],
+                                   focal, moving, fps / stride, options, deadline, device, view_weight)
+            cam_rot[~moving] = result["cam_rot"][~moving, :1]
+            cam_pos[~moving] = result["cam_pos"][~moving, :1]
+            focal = result["focal"]
+            answer = replace(answer, bone_lengths=result["bones"])
+        windows = _windows(frames, options.chunk_frames, options.overlap_frames)
+        out = {key: None for key in ("local", "root_rot_cam", "root_pos_cam", "cam_rot", "cam_pos")}
+        bones = answer.bone_lengths.astype(np.float64)
+        for window in windows:
+            part = slice(window[0], window[1])
+            result = _solve_window(_slice_answer(answer, part), uv[:, part], confidence[:, part], pixel_scale,
+                                   cam_rot[:, part], cam_pos[:, part], focal, moving, fps, options, deadline, device,
+                                   view_weight, fixed=stride > 1)
+            if len(windows) == 1 and not flagged:
+                squared = result["squared"]
+                medians = _medians_px(squared, confidence, pixel_scale)
+                bad = _bad_views(medians, options.bad_view_ratio, options.noise_px * np.asarray(pixel_scale))
+                if bad:
+                    flagged = bad
+                    view_weight[bad] = 0.05
+                    for k in bad:
+                        notes += (f"view {k} fits much worse than the others (median {medians[k]:.0f} px): "
+                                  "down-weighted (wrong person or not in sync?)",)
+                    result = _solve_window(_slice_answer(answer, part), uv[:, part], confidence[:, part], pixel_scale,
+                                           cam_rot[:, part], cam_pos[:, part], focal, moving, fps, options, deadline,
+                                           device, view_weight)
+            _blend(out, result, window, frames, views)
+            if len(windows) == 1:
+                focal, bones = result["focal"], result["bones"]
+            if progress is not None:
+                progress(window[3] - window[2])
+    root_cam_rot = out["root_rot_cam"]
+    root_cam_pos = out["root_pos_cam"]
+    squared = _squared_from_tracks(out["local"], bones, root_cam_rot, root_cam_pos, focal, uv)
+    refined_px = _medians_px(squared, confidence * view_weight[:, None, None], pixel_scale)
+    usable = [k for k in range(views) if k not in flagged and np.isfinite(raw_px[k]) and np.isfinite(refined_px[k])]
+    accepted = bool(usable) and float(np.median(refined_px[usable])) <= float(np.median(raw_px[usable]))
+    seconds = time.perf_counter() - start
+    if not accepted:
+        notes += ("refinement rejected: it fits the 2D no better than the network's answer; the network's answer is used",)
+        rot_t, pos_t = implied_cameras(answer, reference)
+        return Refinement(
+            answer.local_rotations, answer.bone_lengths, answer.root_rotations, answer.root_positions, rot_t, pos_t,
+            focal, rigs, raw_px, raw_px, tuple(flagged), False, seconds, notes,
+        )
+    return Refinement(
+        out["local"].astype(np.float32), bones.astype(np.float32), root_cam_rot, root_cam_pos, out["cam_rot"],
+        out["cam_pos"], focal, rigs, refined_px, raw_px, tuple(flagged), True, seconds, notes,
+    )
+
+
+def _bad_views(medians: np.ndarray, ratio: float, floor: np.ndarray) -> list[int]:
+    """Views whose median residual is ``ratio`` times the median of the other views' (3+ views) and
+    above ``ratio`` times the expected noise ``floor`` (``(K,)`` pixels)."""
+    finite = np.flatnonzero(np.isfinite(medians))
+    if len(finite) < 3:
+        return []
+    bad = []
+    for k in finite:
+        others = np.median(medians[[j for j in finite if j != k]])
+        if medians[k] > ratio * max(others, floor[k]):
+            bad.append(int(k))
+    return bad if len(bad) < len(finite) - 1 else []
+
+
+def _windows(frames: int, chunk: int, overlap: int) -> list[tuple[int, int, int, int]]:
+    """``(start, end, core_start, core_end)`` windows of at most ``chunk`` frames overlapping by ``overlap``."""
+    if frames <= chunk:
+        return [(0, frames, 0, frames)]
+    step = chunk - overlap
+    starts = list(range(0, frames - chunk, step)) + [frames - chunk]
+    out = []
+    for i, s in enumerate(starts):
+        core_start = s if i == 0 else starts[i - 1] + chunk
+        out.append((s, s + chunk, min(core_start, s + chunk), s + chunk))
+    return out
+
+
+def _blend(out: dict, result: dict, window: tuple[int, int, int, int], frames: int, views: int) -> None:
+    """Write a window's result into ``out``; in the overlap with the previous window, cross-fade
+    linearly (rotations re-orthonormalised)."""
+    start, end, _, _ = window
+    if out["local"] is None:
+        out["local"] = np.empty((frames,) + result["local"].shape[1:], dtype=np.float32)
+        out["root_rot_cam"] = np.empty((views, frames, 3, 3), dtype=np.float32)
+        out["root_pos_cam"] = np.empty((views, frames, 3), dtype=np.float64)
+        out["cam_rot"] = np.empty((views, frames, 3, 3), dtype=np.float64)
+        out["cam_pos"] = np.empty((views, frames, 3), dtype=np.float64)
+        out["_filled"] = 0
+    filled = out["_filled"]
+    overlap = max(0, filled - start)
+    fade = np.ones(end - start)
+    if overlap:
+        fade[:overlap] = (np.arange(overlap) + 1.0) / (overlap + 1.0)
+    pairs = (("local", 0), ("root_rot_cam", 1), ("root_pos_cam", 1), ("cam_rot", 1), ("cam_pos", 1))
+    for key, axis in pairs:
+        new = np.asarray(result[key], dtype=np.float64)
+        if key in ("cam_rot", "cam_pos") and new.shape[1] == 1:
+            new = np.repeat(new, end - start, axis=1)
+        target = np.moveaxis(out[key], axis, 0)
+        new = np.moveaxis(new, axis, 0)
+        shape = (-1,) + (1,) * (new.ndim - 1)
+        old = target[start:end].astype(np.float64)
+        mixed = np.where((np.arange(end - start) < overlap).reshape(shape), old * (1 - fade.reshape(shape)) + new * fade.reshape(shape), new)
+        if key in ("local", "root_rot_cam", "cam_rot") and overlap:
+            mixed[:overlap] = _orthonormalise(mixed[:overlap])
+        target[start:end] = mixed
+    out["_filled"] = end
+
+
+def _orthonormalise(matrices: np.ndarray) -> np.ndarray:
+    u, _, vt = np.linalg.svd(matrices)
+    d = np.sign(np.linalg.det(u @ vt))
+    u[..., :, -1] *= d[..., None]
+    return u @ vt
+
+
+def _solve_window(
+    answer: NetworkAnswer, uv: np.ndarray, confidence: np.ndarray, pixel_scale: np.ndarray, cam_rot: np.ndarray,
+    cam_pos: np.ndarray, focal: np.ndarray, moving: np.ndarray, fps: float, options: RefineOptions,
+    deadline: float | None, device: torch.device, view_weight: np.ndarray, fixed: bool = False,
+) -> dict[str, np.ndarray]:
+    """Optimise one window; ``fixed``: static cameras, focal lengths and bones held (estimated before)."""
+    frames = uv.shape[1]
+    # Static views: one pose; the tensors keep a frame axis of 1.
+    static_all = not moving.any()
+    if static_all:
+        cam_rot0, cam_pos0 = cam_rot[:, :1], cam_pos[:, :1]
+    else:
+        cam_rot0, cam_pos0 = cam_rot.copy(), cam_pos.copy()
+    weights = confidence * view_weight[:, None, None]
+    root_rot0, root_pos0 = _initial_world(answer, np.broadcast_to(cam_rot0, (len(moving), frames, 3, 3)),
+                                          np.broadcast_to(cam_pos0, (len(moving), frames, 3)),
+                                          weights.mean(-1) * answer.reliable)
+    problem = _problem(uv, weights, pixel_scale, answer, root_rot0, root_pos0, cam_rot0, cam_pos0, focal, moving, fps, device)
+    params = _optimise(problem, options, deadline, free_cameras=not fixed, free_focal=not fixed, free_bones=not fixed)
+    with torch.no_grad():
+        state = _state(params, problem)
+        squared = _reprojection(state, problem).double().cpu().numpy()
+        cam_rot_out = state["cam_rot"].double().cpu().numpy()
+        cam_pos_out = state["cam_pos"].double().cpu().numpy()
+        root_rot = state["root_rot"].double().cpu().numpy()
+        root_pos = state["root_pos"].double().cpu().numpy()
+    full_rot = np.broadcast_to(cam_rot_out, (len(moving), frames, 3, 3))
+    full_pos = np.broadcast_to(cam_pos_out, (len(moving), frames, 3))
+    root_rot_cam, root_pos_cam = cameras_to_root_tracks(full_rot, full_pos, root_rot[None], root_pos[None])
+    return {
+        "local": state["local"].double().cpu().numpy(), "bones": state["bones"].double().cpu().numpy(),
+        "focal": state["focal"].double().cpu().numpy(), "cam_rot": cam_rot_out, "cam_pos": cam_pos_out,
+        "root_rot_cam": root_rot_cam, "root_pos_cam": root_pos_cam, "squared": squared,
+    }
+
+
+def _squared_from_tracks(local: np.ndarray, bones: np.ndarray, root_rot_cam: np.ndarray, root_pos_cam: np.ndarray,
+                         focal: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """``(K, T, N)`` squared reprojection errors of a body seen through per-view root tracks."""
+    with torch.no_grad():
+        body = body_points(torch.as_tensor(local, dtype=torch.float64), torch.as_tensor(bones, dtype=torch.float64)).numpy()
+    inputs = body[:, list(INPUT_INDICES)]
+    in_cam = np.einsum("ktij,tpj->ktpi", root_rot_cam, inputs) + root_pos_cam[:, :, None]
+    predicted = project(in_cam, np.asarray(focal, dtype=np.float64)[:, None])
+    return ((predicted - uv) ** 2).sum(-1)
+
+
+def _raw_reprojection(answer: NetworkAnswer, uv: np.ndarray, confidence: np.ndarray, pixel_scale: np.ndarray,
+                      focal: np.ndarray) -> np.ndarray:
+    """``(K,)`` median reprojection error of the network's answer, each view through its own root track, pixels."""
+    squared = _squared_from_tracks(answer.local_rotations.astype(np.float64), answer.bone_lengths.astype(np.float64),
+                                   answer.root_rotations.astype(np.float64), answer.root_positions.astype(np.float64),
+                                   focal, uv)
+    return _medians_px(squared, confidence, pixel_scale)
