@@ -38,8 +38,10 @@ import torch
 from flex2anim.camera import cameras_to_root_tracks, project, root_tracks_to_cameras, world_to_camera
 from flex2anim.errors import InputError
 from flex2anim.kinematics import end_site_positions, forward_kinematics
+from flex2anim.rotations import rotation_between
 from flex2anim.skeleton import (
-    END_SITE_PARENTS, FOOT_JOINTS, INPUT_INDICES, NUM_BONES, NUM_JOINTS, PARENTS, bone_lengths_to_offsets,
+    BONE_NAMES, END_SITE_PARENTS, FOOT_JOINTS, INPUT_INDICES, INPUT_POINTS, JOINT_NAMES, NUM_BONES, NUM_JOINTS, PARENTS,
+    POINT_NAMES, bone_lengths_to_offsets,
 )
 
 RIGS = ("auto", "static", "moving")
@@ -206,6 +208,15 @@ def body_points(local_rotations: torch.Tensor, bone_lengths: torch.Tensor) -> to
     return torch.cat([joints, ends], dim=-2)
 
 
+def root_frame_rotations(local_rotations: np.ndarray) -> np.ndarray:
+    """``(T, J, 3, 3)`` each joint's rotation relative to the root from ``(T, J, 3, 3)`` local rotations
+    (the root's own is the identity)."""
+    rotations = np.array(local_rotations, dtype=np.float64)
+    rotations[:, 0] = np.eye(3)
+    _, global_rot = forward_kinematics(rotations, np.zeros((NUM_JOINTS, 3)), PARENTS)
+    return global_rot
+
+
 def geman_mcclure(squared: torch.Tensor, scale: float) -> torch.Tensor:
     """Robust ``rho(e) = e^2 s^2 / (e^2 + s^2)`` of squared residuals ``e^2`` (``~e^2`` for small ``e``)."""
     s2 = scale * scale
@@ -289,6 +300,7 @@ class _Problem:
     weight: torch.Tensor  # (K, T, N) confidences x view weights
     pixel_scale: torch.Tensor  # (K,) long side in pixels
     local0: torch.Tensor  # (T, J, 3, 3)
+    global0: torch.Tensor  # (T, J, 3, 3) the same as rotations in the root frame
     bones0: torch.Tensor  # (NUM_BONES,)
     root_rot0: torch.Tensor  # (T, 3, 3) world root
     root_pos0: torch.Tensor  # (T, 3)
@@ -322,7 +334,11 @@ class _Parameters(torch.nn.Module):
 
 def _state(params: _Parameters, problem: _Problem) -> dict[str, torch.Tensor]:
     """The current rotations, lengths, points and cameras."""
-    local = torch.cat([problem.local0[:, :1], problem.local0[:, 1:] @ rotvec_to_matrix(params.local)], dim=1)
+    # Corrections of each joint's rotation in the root frame (better conditioned than local corrections,
+    # which swing a whole limb); the local rotations follow as parent^T @ joint.
+    eye = torch.eye(3, dtype=problem.uv.dtype, device=problem.uv.device).expand(problem.global0.shape[0], 1, 3, 3)
+    global_rot = torch.cat([eye, problem.global0[:, 1:] @ rotvec_to_matrix(params.local)], dim=1)
+    local = torch.cat([problem.local0[:, :1], global_rot[:, list(PARENTS[1:])].transpose(-1, -2) @ global_rot[:, 1:]], dim=1)
     bones = problem.bones0 * torch.exp(params.bones - params.bones.mean())
     root_rot = problem.root_rot0 @ rotvec_to_matrix(params.root_rot)
     root_pos = problem.root_pos0 + params.root_pos
@@ -361,7 +377,7 @@ def _objective(params: _Parameters, problem: _Problem, options: RefineOptions, r
     root_cam = state["cam_rot"].transpose(-1, -2) @ state["root_rot"][None]
     root_dev = ((root_cam - problem.net_root_cam) ** 2).sum((-1, -2)) / 2.0  # ~ angle^2
     prior = (problem.net_reliable * root_dev).sum() / options.root_rotation_sigma**2
-    prior = prior + (params.local**2).sum() / options.rotation_sigma**2
+    prior = prior + ((state["local"][:, 1:] - problem.local0[:, 1:]) ** 2).sum() / 2.0 / options.rotation_sigma**2
     bones = params.bones - params.bones.mean()
     prior = prior + (bones**2).sum() / options.bone_sigma**2
     if not options.focal_fixed:
@@ -401,6 +417,146 @@ def _medians_px(squared: np.ndarray, confidence: np.ndarray, pixel_scale: np.nda
 
 def _to_tensor(x: np.ndarray, device: torch.device) -> torch.Tensor:
     return torch.as_tensor(np.asarray(x, dtype=np.float32), device=device)
+
+
+#: Pairs of input joints a single rigid bone apart, and the bone (``BONE_NAMES`` index) between them.
+_RIGID_PAIRS: tuple[tuple[int, int, int], ...] = tuple(
+    (INPUT_POINTS.index(child), INPUT_POINTS.index(parent), BONE_NAMES.index(bone))
+    for child, parent, bone in (
+        ("LeftUpLeg", "Hips", "hip"), ("RightUpLeg", "Hips", "hip"), ("LeftLeg", "LeftUpLeg", "thigh"),
+        ("RightLeg", "RightUpLeg", "thigh"), ("LeftFoot", "LeftLeg", "shin"), ("RightFoot", "RightLeg", "shin"),
+        ("LeftForeArm", "LeftArm", "upper_arm"), ("RightForeArm", "RightArm", "upper_arm"),
+        ("LeftHand", "LeftForeArm", "forearm"), ("RightHand", "RightForeArm", "forearm"),
+        ("HeadTop", "Head", "head_top"),
+    )
+)
+#: Spread of a rigid bone's length around its clip value in the calibration stage, metres.
+_RIGID_SIGMA = 0.01
+#: Spread of the free points around the network's body in the calibration stage, metres.
+_POINT_SIGMA = 0.25
+
+
+class _PointParameters(torch.nn.Module):
+    """Free variables of the calibration stage: point, camera, focal and bone corrections."""
+
+    def __init__(self, problem: _Problem) -> None:
+        super().__init__()
+        frames = problem.uv.shape[1]
+        views, cam_frames = problem.cam_rot0.shape[:2]
+        zeros = lambda *shape: torch.nn.Parameter(torch.zeros(*shape, dtype=problem.uv.dtype, device=problem.uv.device))  # noqa: E731
+        self.points = zeros(frames, len(INPUT_INDICES), 3)
+        self.bones = zeros(NUM_BONES)
+        self.cam_rot = zeros(views, cam_frames, 3)
+        self.cam_pos = zeros(views, cam_frames, 3)
+        self.log_focal = zeros(views)
+
+
+def _calibrated(problem: _Problem, options: RefineOptions, deadline: float | None) -> _Problem:
+    """The cameras and focal lengths estimated with the person as the calibration object.
+
+    The body is relaxed to free 3D input joints per frame (near the network's body, rigid bones
+    of one symmetric length each, smooth in time), which makes the cameras' problem well conditioned;
+    the cameras, focal lengths and bone lengths found replace the problem's initial ones.
+    """
+    with torch.no_grad():
+        body = body_points(problem.local0, problem.bones0)
+        start = (body @ problem.root_rot0.transpose(-1, -2) + problem.root_pos0[:, None])[:, list(INPUT_INDICES)]
+    params = _PointParameters(problem)
+    still = ~problem.moving[:, None, None]
+    child = [c for c, _, _ in _RIGID_PAIRS]
+    parent = [p for _, p, _ in _RIGID_PAIRS]
+    bone = [b for _, _, b in _RIGID_PAIRS]
+    rate2 = problem.fps**2
+
+    def loss_at(robust: float) -> torch.Tensor:
+        frames = problem.uv.shape[1]
+        cam_rot = problem.cam_rot0 @ rotvec_to_matrix(torch.where(still, params.cam_rot.mean(1, keepdim=True), params.cam_rot))
+        cam_pos = problem.cam_pos0 + torch.where(still, params.cam_pos.mean(1, keepdim=True), params.cam_pos)
+        focal = problem.focal0 * torch.exp(params.log_focal)
+        points = start + params.points
+        uv = project(world_to_camera(points[None], cam_rot, cam_pos), focal[:, None])
+        squared = ((uv - problem.uv) ** 2).sum(-1)
+        data = (problem.weight * geman_mcclure(squared, robust)).sum() / options.noise_px**2
+        lengths = problem.bones0 * torch.exp(params.bones - params.bones.mean())
+        span = (points[:, child] - points[:, parent]).norm(dim=-1)
+        prior = ((span - lengths[bone]) ** 2).sum() / _RIGID_SIGMA**2
+        prior = prior + (params.points**2).sum() / _POINT_SIGMA**2
+        prior = prior + ((_second_difference(points, 0) * rate2) ** 2).sum() / options.acceleration_sigma**2
+        prior = prior + ((params.bones - params.bones.mean()) ** 2).sum() / options.bone_sigma**2
+        if not options.focal_fixed:
+            prior = prior + (params.log_focal**2).sum() / options.focal_prior_sigma**2
+        if problem.cam_rot0.shape[1] > 1 and bool(problem.moving.any()):
+            moving = problem.moving
+            prior = prior + ((_second_difference(cam_pos[moving], 1) * rate2) ** 2).sum() / options.camera_acceleration_sigma**2
+            prior = prior + ((_second_difference(cam_rot[moving], 1) * rate2) ** 2).sum() / 2.0 / options.camera_acceleration_sigma**2
+        return (data + prior) / frames
+
+    names = ["points", "bones", "cam_rot", "cam_pos"] + ([] if options.focal_fixed else ["log_focal"])
+    begin, end = options.robust_start, options.robust_end
+    _adam(params, names, options.iterations, lambda f: loss_at(begin * (end / begin) ** f), options.learning_rate, deadline)
+    with torch.no_grad():
+        cam_rot = problem.cam_rot0 @ rotvec_to_matrix(torch.where(still, params.cam_rot.mean(1, keepdim=True), params.cam_rot))
+        cam_pos = problem.cam_pos0 + torch.where(still, params.cam_pos.mean(1, keepdim=True), params.cam_pos)
+        # The world root follows: each frame's network body aligned with the calibrated points.
+        points = start + params.points
+        root_rot, root_pos = _align_bodies(body[:, list(INPUT_INDICES)], points, problem.weight.sum(0))
+        focal = problem.focal0 * torch.exp(params.log_focal)
+        bones = problem.bones0 * torch.exp(params.bones - params.bones.mean())
+        local = _swing_to_points(problem.local0, bones, root_rot, root_pos, points)
+    return replace(problem, cam_rot0=cam_rot, cam_pos0=cam_pos, focal0=focal, bones0=bones, root_rot0=root_rot,
+                   root_pos0=root_pos, local0=local, global0=torch.as_tensor(root_frame_rotations(local.double().cpu().numpy()),
+                                                                             dtype=local.dtype, device=local.device))
+
+
+#: Joints whose rotation is swung so that the named input point below them lies where the
+#: calibration stage put it (parent-first).
+_SWINGS: tuple[tuple[int, int], ...] = tuple(
+    (JOINT_NAMES.index(joint), POINT_NAMES.index(target))
+    for joint, target in (
+        ("Spine", "Spine1"), ("Neck", "Head"), ("Head", "HeadTop"),
+        ("LeftUpLeg", "LeftLeg"), ("LeftLeg", "LeftFoot"), ("LeftFoot", "LeftToeEnd"),
+        ("RightUpLeg", "RightLeg"), ("RightLeg", "RightFoot"), ("RightFoot", "RightToeEnd"),
+        ("LeftArm", "LeftForeArm"), ("LeftForeArm", "LeftHand"), ("RightArm", "RightForeArm"), ("RightForeArm", "RightHand"),
+    )
+)
+
+
+def _swing_to_points(local: torch.Tensor, bones: torch.Tensor, root_rot: torch.Tensor, root_pos: torch.Tensor,
+                     points: torch.Tensor) -> torch.Tensor:
+    """The network's local rotations with each joint of :data:`_SWINGS` swung by the smallest rotation
+    that points it at its target among ``(T, N, 3)`` world input points (twist kept).
+
+    Args:
+        local: ``(T, J, 3, 3)``; bones: ``(NUM_BONES,)``; root_rot, root_pos: ``(T, 3, 3)``, ``(T, 3)``
+            the world root; points: ``(T, N, 3)`` input joints in the world.
+    """
+    network = local
+    local = torch.cat([root_rot[:, None], local[:, 1:]], dim=1)
+    offsets = bone_lengths_to_offsets(bones)
+    targets = {point: i for i, point in enumerate(INPUT_INDICES)}
+    for joint, target in _SWINGS:
+        joints, global_rot = forward_kinematics(local, offsets[:NUM_JOINTS], PARENTS, root_pos)
+        ends = end_site_positions(joints, global_rot, END_SITE_PARENTS, offsets[NUM_JOINTS:])
+        position = torch.cat([joints + 0.0, ends], dim=1)
+        swing = rotation_between(position[:, target] - position[:, joint], points[:, targets[target]] - position[:, joint])
+        parent = PARENTS[joint]
+        new = global_rot[:, parent].transpose(-1, -2) @ swing @ global_rot[:, joint]
+        local = torch.cat([local[:, :joint], new[:, None], local[:, joint + 1:]], dim=1)
+    return torch.cat([network[:, :1], local[:, 1:]], dim=1)
+
+
+def _align_bodies(body: torch.Tensor, points: torch.Tensor, weight: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per frame the rotation and translation taking root-frame ``(T, N, 3)`` body points onto
+    ``(T, N, 3)`` points with ``(T, N)`` weights (Kabsch; the root sits at the body's origin)."""
+    w = weight[..., None] + 1e-6
+    mb = (w * body).sum(1) / w.sum(1)
+    mp = (w * points).sum(1) / w.sum(1)
+    cov = ((points - mp[:, None]) * w).transpose(1, 2) @ (body - mb[:, None])
+    u, _, vt = torch.linalg.svd(cov)
+    d = torch.sign(torch.linalg.det(u @ vt))
+    u = torch.cat([u[..., :2], u[..., 2:] * d[:, None, None]], dim=-1)
+    rotation = u @ vt
+    return rotation, mp - (rotation @ mb[..., None])[..., 0]
 
 
 def _adam(params: _Parameters, names: Sequence[str], steps: int, loss_at: Callable[[float], torch.Tensor],
@@ -445,6 +601,7 @@ def _problem(
     t = lambda x: _to_tensor(x, device)  # noqa: E731
     return _Problem(
         uv=t(uv), weight=t(confidence), pixel_scale=t(pixel_scale), local0=t(answer.local_rotations),
+        global0=t(root_frame_rotations(answer.local_rotations)),
         bones0=t(answer.bone_lengths), root_rot0=t(root_rot0), root_pos0=t(root_pos0), cam_rot0=t(cam_rot0),
         cam_pos0=t(cam_pos0), net_root_cam=t(answer.root_rotations), net_reliable=t(answer.reliable),
         contacts=t(answer.contacts), moving=torch.as_tensor(moving, device=device), focal0=t(focal0), fps=float(fps),
@@ -515,10 +672,11 @@ def refine(
     good = answer.reliable & answer.reliable[reference][None]
     cam_rot = rot_t.copy()
     cam_pos = pos_t.copy()
+    per_view = _network_points(answer)
     for k in np.flatnonzero(~moving):
         use = good[k] if good[k].sum() >= 1 else np.ones(frames, dtype=bool)
-        cam_rot[k] = chordal_mean(rot_t[k, use])[None]
-        cam_pos[k] = np.median(pos_t[k, use], axis=0)[None]
+        weight = (confidence[k] * confidence[reference])[use]
+        cam_rot[k], cam_pos[k] = _rigid_fit(per_view[k, use], per_view[reference, use], weight)
     view_weight = np.ones(views)
     flagged: list[int] = []
     with torch.enable_grad():
@@ -577,6 +735,23 @@ def refine(
         out["local"].astype(np.float32), bones.astype(np.float32), root_cam_rot, root_cam_pos, out["cam_rot"],
         out["cam_pos"], focal, rigs, refined_px, raw_px, tuple(flagged), True, seconds, notes,
     )
+
+
+def _network_points(answer: NetworkAnswer) -> np.ndarray:
+    """``(K, T, N, 3)`` the input joints as each view's network answer places them in that camera."""
+    with torch.no_grad():
+        body = body_points(torch.as_tensor(answer.local_rotations, dtype=torch.float64),
+                           torch.as_tensor(answer.bone_lengths, dtype=torch.float64)).numpy()[:, list(INPUT_INDICES)]
+    return np.einsum("ktij,tnj->ktni", answer.root_rotations.astype(np.float64), body) + answer.root_positions[:, :, None]
+
+
+def _rigid_fit(source: np.ndarray, target: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rotation ``R`` and translation ``t`` minimising ``sum w |target - (R source + t)|^2`` over
+    ``(..., 3)`` point sets with ``(...)`` weights (Kabsch)."""
+    x, y, w = source.reshape(-1, 3), target.reshape(-1, 3), weight.reshape(-1) + 1e-9
+    mx, my = (w[:, None] * x).sum(0) / w.sum(), (w[:, None] * y).sum(0) / w.sum()
+    rotation = _orthonormalise(((y - my) * w[:, None]).T @ (x - mx))
+    return rotation, my - rotation @ mx
 
 
 def _bad_views(medians: np.ndarray, ratio: float, floor: np.ndarray) -> list[int]:
@@ -663,7 +838,10 @@ def _solve_window(
                                           np.broadcast_to(cam_pos0, (len(moving), frames, 3)),
                                           weights.mean(-1) * answer.reliable)
     problem = _problem(uv, weights, pixel_scale, answer, root_rot0, root_pos0, cam_rot0, cam_pos0, focal, moving, fps, device)
-    params = _optimise(problem, options, deadline, free_cameras=not fixed, free_focal=not fixed, free_bones=not fixed)
+    if not fixed:
+        problem = _calibrated(problem, options, deadline)
+    # The cameras and focal lengths come from the calibration stage (or an earlier pass): the body is fitted through them.
+    params = _optimise(problem, options, deadline, free_cameras=False, free_focal=False, free_bones=not fixed)
     with torch.no_grad():
         state = _state(params, problem)
         squared = _reprojection(state, problem).double().cpu().numpy()
