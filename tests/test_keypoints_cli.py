@@ -61,8 +61,8 @@ def _bad_inputs(tmp: Path) -> dict[str, tuple[list[str], str, str]]:
     nine = _clip(views=9)
     uneven = _clip(views=2)
     uneven["views"][1]["keypoints"].pop()
-    far = _clip()
-    far["views"][0]["keypoints"][1][4] = [2000.0, 100.0, 0.8]
+    far = _clip()  # every keypoint of view 0 beyond the right border: not a few off-screen points
+    far["views"][0]["keypoints"] = [[[2000.0 + j, 100.0, 0.8] for j in range(17)] for _ in far["views"][0]["keypoints"]]
     missing = _clip()
     for view in missing["views"]:
         view["keypoints"] = [[None] * 17 for _ in range(3)]
@@ -76,7 +76,7 @@ def _bad_inputs(tmp: Path) -> dict[str, tuple[list[str], str, str]]:
         "unknown layout": ([str(_write(tmp / "layout.json", _clip(layout="coco99")))], "layout.json", "unknown layout"),
         "unknown --layout": ([str(openpose), "--layout", "nope"], "cam01_json", "unknown layout"),
         "joint count": ([str(_write(tmp / "joints.json", _clip(layout="coco18")))], "joints.json", "joints"),
-        "joint count --layout": ([str(openpose), "--layout", "coco17"], "cam01_json", "layout coco17 has 17"),
+        "joint count --layout": ([str(openpose), "--layout", "coco18"], "cam01_json", "--layout says coco18"),
         "nan": ([str(_write(tmp / "nan.json", json.dumps(_clip()).replace("100.0", "NaN", 1)))], "nan.json", "NaN"),
         "inf": ([str(_write(tmp / "inf.json", json.dumps(_clip()).replace("101.0", "Infinity", 1)))], "inf.json", "infinite"),
         "no frames": ([str(_write(tmp / "zero.json", _clip(frames=0)))], "zero.json", "no frames"),
@@ -84,7 +84,7 @@ def _bad_inputs(tmp: Path) -> dict[str, tuple[list[str], str, str]]:
         "frame counts": ([str(_write(tmp / "uneven.json", uneven))], "uneven.json", "frames"),
         "fps differ": ([str(_write(tmp / "fps30.json", _clip())), str(tmp / "fps60.json")], "fps30.json", "different fps"),
         "nine views": ([str(_write(tmp / "nine.json", nine))], "nine.json", "at most 8"),
-        "far outside": ([str(_write(tmp / "far.json", far))], "far.json", "outside"),
+        "far outside": ([str(_write(tmp / "far.json", far))], "far.json", "100 % of the keypoints lie outside"),
         "empty folder": ([str(tmp / "empty_dir")], "empty_dir", "empty folder"),
         "no such path": ([str(tmp / "nothing_here.json")], "nothing_here.json", "no such file"),
         "mediapipe without size": ([str(FIXTURES / "mediapipe_pose.csv")], "mediapipe_pose.csv", "--width"),

@@ -88,8 +88,11 @@ def test_size_estimated_without_calibration(tmp_path):
     shutil.copytree(TRIAL / "pose-associated" / "cam02_json", tmp_path / "cam02_json")
     clip = load_keypoints([tmp_path / "cam02_json"], fps=60)
     view = clip.views[0]
-    assert view.size_estimated and view.width >= view.keypoints[..., 0].max() and view.height >= view.keypoints[..., 1].max()
-    assert any("estimated" in note for note in clip.notes)
+    # the real size is 1088x1920 (portrait phone video); the guess is the closest common video size
+    assert view.size_estimated and (view.width, view.height) == (1080, 1920)
+    assert [n for n in clip.notes if "guessed" in n] == [
+        "image size unknown, guessed from the keypoints: 1080x1920 for cam02 (if wrong, pass --width and --height)"
+    ]
 
 
 def test_coco_results_track_ignores_a_brief_more_confident_false_detection():

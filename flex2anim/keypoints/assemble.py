@@ -14,15 +14,21 @@ from typing import Sequence
 import numpy as np
 
 from flex2anim.errors import InputError
-from flex2anim.keypoints.clip import KeypointClip, View, clean_keypoints, validate_clip
-from flex2anim.keypoints.layouts import LAYOUT_BY_COUNT, LAYOUTS
+from flex2anim.keypoints.clip import MAX_IMAGE_SIDE, KeypointClip, View, check_onscreen, clean_keypoints, validate_clip
+from flex2anim.keypoints.layouts import LAYOUT_BY_COUNT, LAYOUTS, is_prefix_layout
 
 DEFAULT_FPS = 30.0
+#: How far beyond ``[0, 1]`` normalised coordinates may reach (off-screen points).
+NORMALISED_SLACK = 0.5
 #: Common video frame sizes (landscape; portrait sizes are these transposed), smallest first.
 STANDARD_SIZES: tuple[tuple[int, int], ...] = (
     (640, 360), (640, 480), (720, 480), (720, 576), (960, 540), (1280, 720),
-    (1440, 1080), (1920, 1080), (2560, 1440), (3840, 2160), (4096, 2160),
+    (1440, 1080), (1920, 1080), (1920, 1088), (2560, 1440), (3840, 2160), (4096, 2160),
 )
+#: Cost of doubling the guessed image area, and of a size that is not 16:9 (most video is), in
+#: :func:`estimate_image_size`.
+SIZE_PENALTY = 0.05
+ASPECT_PENALTY = 0.1
 
 
 @dataclass(frozen=True)
@@ -64,18 +70,24 @@ def assemble_clip(
 ) -> KeypointClip:
     """One validated clip from the views of one or several inputs.
 
-    ``layout``, ``fps``, ``width``/``height`` and ``view_names`` override what the inputs say.
-    Views with frame numbers are padded (missing frames, ``c = 0``) to the union of their frame
-    ranges; views without must have equal frame counts. Unknown image sizes are estimated
-    (:func:`estimate_image_size`) and unknown fps defaults to :data:`DEFAULT_FPS`; both are
-    recorded in ``clip.notes``.
+    ``layout``, ``fps``, ``width``/``height`` and ``view_names`` override what the inputs say
+    (``layout`` may also name the first keypoints of the input's layout: ``coco17`` of
+    ``wholebody133``). Views with frame numbers are padded (missing frames, ``c = 0``) to the
+    union of their frame ranges; views without must have equal frame counts. Then, per view:
+    coordinates normalised to ``[0, 1]`` are scaled to the image size (an error when it is
+    unknown); an unknown image size is estimated (:func:`estimate_image_size`); off-screen
+    keypoints (:func:`flex2anim.keypoints.clip.offscreen`) are marked missing; a view without
+    any keypoint is dropped. Unknown fps defaults to :data:`DEFAULT_FPS`. Assumptions go to
+    ``clip.notes``, changes to the data to ``clip.warnings`` (one line each).
     """
     if not raws:
         raise InputError("no keypoint views found", source or None)
     where = source or str(raws[0].path)
     if (width is None) != (height is None):
         raise InputError("give both --width and --height, or neither", where)
-    chosen_layout = _resolve_layout(raws, layout)
+    if width is not None and not (0 < width <= MAX_IMAGE_SIDE and 0 < height <= MAX_IMAGE_SIDE):
+        raise InputError(f"--width and --height must be 1 to {MAX_IMAGE_SIDE} pixels, got {width}x{height}", where)
+    chosen_layout, raws = _resolve_layout(raws, layout)
     raws = _align_frames(raws)
     notes: list[str] = []
     for raw in raws:
@@ -85,46 +97,87 @@ def assemble_clip(
         if len(view_names) != len(raws):
             raise InputError(f"{len(view_names)} view names given for {len(raws)} views", where)
         raws = [replace(raw, name=name) for raw, name in zip(raws, view_names)]
-    views = []
+    views: list[View] = []
+    guessed: dict[tuple[int, int], list[str]] = {}
+    offscreen_counts: dict[str, int] = {}
     for raw in raws:
         keypoints = clean_keypoints(raw.keypoints)
+        size: tuple[int, int] | None = None
         estimated = False
         if width is not None:
             size = (int(width), int(height))
         elif raw.width is not None and raw.height is not None:
             size, estimated = (raw.width, raw.height), raw.size_estimated
-        else:
+        if looks_normalised(keypoints):
+            if size is None:
+                raise InputError(
+                    f"view {raw.name!r}: the keypoints lie within [0, 1] (normalised coordinates): pass --width and "
+                    "--height, the video's size in pixels, to scale them",
+                    where,
+                )
+            keypoints[..., 0] *= size[0]
+            keypoints[..., 1] *= size[1]
+            notes.append(f"view {raw.name!r}: normalised [0, 1] coordinates scaled to the {size[0]}x{size[1]} image")
+        if size is None:
             size, estimated = estimate_image_size(keypoints), True
-            notes.append(
-                f"view {raw.name!r}: image size unknown, estimated {size[0]}x{size[1]} from the keypoint "
-                "extent (pass --width/--height)"
-            )
-        views.append(View(raw.name, size[0], size[1], keypoints, size_estimated=estimated))
+            guessed.setdefault(size, []).append(raw.name)
+        view = View(raw.name, size[0], size[1], keypoints, size_estimated=estimated)
+        outside = check_onscreen(view, where)
+        if outside.any():
+            keypoints[outside] = 0.0
+            offscreen_counts[raw.name] = int(outside.sum())
+        views.append(view)
+    if guessed:
+        sizes = "; ".join(f"{w}x{h} for {', '.join(names)}" for (w, h), names in guessed.items())
+        notes.append(f"image size unknown, guessed from the keypoints: {sizes} (if wrong, pass --width and --height)")
+    warnings: list[str] = []
+    if offscreen_counts:
+        total = sum(offscreen_counts.values())
+        detail = ", ".join(f"{name} {count}" for name, count in offscreen_counts.items())
+        warnings.append(f"{total} keypoints outside the image marked missing ({detail})")
+    empty = [view.name for view in views if not np.any(view.keypoints[..., 2] > 0)]
+    if empty and len(empty) < len(views):
+        warnings.append(f"dropped {len(empty)} view(s) without any detected keypoint (all confidences 0): {', '.join(empty)}")
+        views = [view for view in views if view.name not in empty]
     clip = KeypointClip(
-        fps=clip_fps, layout=chosen_layout, views=tuple(views), source=where, notes=tuple(dict.fromkeys(notes))
+        fps=clip_fps, layout=chosen_layout, views=tuple(views), source=where, notes=tuple(dict.fromkeys(notes)),
+        warnings=tuple(warnings),
     )
     return validate_clip(clip, where)
 
 
-def _resolve_layout(raws: Sequence[RawView], layout: str | None) -> str:
+def looks_normalised(keypoints: np.ndarray) -> bool:
+    """Whether the detected keypoints of ``(T, N, 3)`` pixel keypoints all lie within ``[0, 1]``
+    (give or take :data:`NORMALISED_SLACK`, for off-screen points): normalised, not pixel, coordinates."""
+    xy = keypoints[..., :2][keypoints[..., 2] > 0]
+    if len(xy) < 2 or np.ptp(xy) == 0:
+        return False
+    return bool(xy.min() >= -NORMALISED_SLACK and xy.max() <= 1.0 + NORMALISED_SLACK)
+
+
+def _resolve_layout(raws: Sequence[RawView], layout: str | None) -> tuple[str, list[RawView]]:
+    """The clip's layout, and the views with their keypoints cut to it where ``layout`` names
+    the first keypoints of a view's layout."""
     if layout is not None and layout not in LAYOUTS:
         raise InputError(f"unknown layout {layout!r} (known: {', '.join(LAYOUTS)})", raws[0].path)
     chosen = layout
+    out = []
     for raw in raws:
         count = raw.keypoints.shape[1] if raw.keypoints.ndim == 3 else -1
-        if raw.layout is not None:
-            if layout is not None and raw.layout != layout:
-                raise InputError(f"the file's layout is {raw.layout}, --layout says {layout}", raw.path)
-            name = raw.layout
-        elif layout is not None:
-            name = layout
-        elif count in LAYOUT_BY_COUNT:
-            name = LAYOUT_BY_COUNT[count]
+        own = raw.layout
+        if own is None and count in LAYOUT_BY_COUNT and (layout is None or count != len(LAYOUTS[layout])):
+            own = LAYOUT_BY_COUNT[count]
             if count == 25:
                 from flex2anim.keypoints.openpose import guess_body25_variant
 
-                name = guess_body25_variant(np.concatenate([r.keypoints for r in raws if r.keypoints.shape[1] == 25]))
-        else:
+                own = guess_body25_variant(np.concatenate([r.keypoints for r in raws if r.keypoints.shape[1] == 25]))
+        if layout is not None and own is not None and own != layout:
+            if not is_prefix_layout(layout, own):
+                raise InputError(f"the input's layout is {own}, --layout says {layout}", raw.path)
+            raw = replace(raw, keypoints=raw.keypoints[:, : len(LAYOUTS[layout])], layout=layout)
+            own, count = layout, len(LAYOUTS[layout])
+        name = layout if layout is not None else own
+        if name is None:
             known = ", ".join(f"{n} ({c})" for c, n in sorted(LAYOUT_BY_COUNT.items()))
             raise InputError(f"{count} keypoints per person, no known layout has that many (known: {known})", raw.path)
         if count != len(LAYOUTS[name]):
@@ -132,8 +185,9 @@ def _resolve_layout(raws: Sequence[RawView], layout: str | None) -> str:
         if chosen is not None and name != chosen:
             raise InputError(f"layout {name} differs from the other views' {chosen}", raw.path)
         chosen = name
+        out.append(raw)
     assert chosen is not None
-    return chosen
+    return chosen, out
 
 
 def _align_frames(raws: Sequence[RawView]) -> list[RawView]:
@@ -170,18 +224,31 @@ def _resolve_fps(raws: Sequence[RawView], fps: float | None, notes: list[str]) -
 
 
 def estimate_image_size(keypoints: np.ndarray) -> tuple[int, int]:
-    """Guess an image size from ``(T, N, 3)`` pixel keypoints.
+    """Guess an image size ``(width, height)`` in pixels from ``(T, N, 3)`` pixel keypoints.
 
-    The smallest common video size (either orientation, :data:`STANDARD_SIZES`) that contains
-    every detected keypoint; beyond those, the extent rounded up to a multiple of 16.
+    Among the common video sizes of :data:`STANDARD_SIZES`, in both orientations, that contain
+    every detected keypoint of every frame, the one whose centre lies closest to the centre of
+    the keypoints' extent (size-relative; a camera frames its subject), with small penalties:
+    :data:`SIZE_PENALTY` per doubling of the area over the smallest one that fits, and
+    :data:`ASPECT_PENALTY` for a size that is not 16:9. Beyond every common size: the extent
+    rounded up to a multiple of 16.
     """
     valid = keypoints[..., 2] > 0
     if not np.any(valid):
         return STANDARD_SIZES[0]
-    max_x = float(keypoints[..., 0][valid].max())
-    max_y = float(keypoints[..., 1][valid].max())
-    sizes = sorted({s for w, h in STANDARD_SIZES for s in ((w, h), (h, w))}, key=lambda s: (s[0] * s[1], s))
-    for w, h in sizes:
-        if max_x <= w and max_y <= h:
-            return w, h
-    return int(np.ceil(max_x / 16) * 16), int(np.ceil(max_y / 16) * 16)
+    x, y = keypoints[..., 0][valid], keypoints[..., 1][valid]
+    max_x, max_y = float(x.max()), float(y.max())
+    centre_x, centre_y = (float(x.min()) + max_x) / 2, (float(y.min()) + max_y) / 2
+    sizes = {s for w, h in STANDARD_SIZES for s in ((w, h), (h, w))}
+    fitting = [(w, h) for w, h in sizes if max_x <= w and max_y <= h]
+    if not fitting:
+        return int(np.ceil(max_x / 16) * 16), int(np.ceil(max_y / 16) * 16)
+    smallest = min(w * h for w, h in fitting)
+
+    def cost(size: tuple[int, int]) -> tuple[float, int]:
+        w, h = size
+        offset = abs(centre_x - w / 2) / w + abs(centre_y - h / 2) / h
+        aspect = 0.0 if 9 * max(w, h) == 16 * min(w, h) else ASPECT_PENALTY
+        return offset + SIZE_PENALTY * float(np.log2(w * h / smallest)) + aspect, w * h
+
+    return min(fitting, key=cost)

@@ -12,8 +12,12 @@ from flex2anim.keypoints.layouts import LAYOUTS, layout_names
 
 #: Most views a clip may have.
 MAX_VIEWS = 8
-#: A keypoint may lie at most this fraction of the image size beyond the image border.
-MAX_OUTSIDE = 0.5
+#: Largest image width or height in pixels.
+MAX_IMAGE_SIDE = 65536
+#: A keypoint further than this fraction of the image size beyond the border is off-screen.
+OFFSCREEN_MARGIN = 0.05
+#: A view with more than this fraction of its detected keypoints off-screen is refused.
+MAX_OFFSCREEN = 0.5
 
 
 @dataclass(frozen=True)
@@ -54,6 +58,8 @@ class KeypointClip:
         views: the cameras; all have the same frame count ``T``.
         source: where the clip was read from (for messages).
         notes: assumptions made while reading (e.g. an estimated image size), for the user.
+        warnings: data changed or left out while reading (off-screen keypoints marked missing,
+            views without any keypoint dropped), for the user.
     """
 
     fps: float
@@ -61,6 +67,7 @@ class KeypointClip:
     views: tuple[View, ...]
     source: str = ""
     notes: tuple[str, ...] = field(default=())
+    warnings: tuple[str, ...] = field(default=())
 
     @property
     def num_frames(self) -> int:
@@ -75,6 +82,17 @@ class KeypointClip:
         return np.stack([view.keypoints for view in self.views])
 
 
+def finite_number(value: object) -> float | None:
+    """``value`` as a float when it is a finite JSON number (not a bool), else None."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    try:
+        number = float(value)
+    except OverflowError:
+        return None
+    return number if np.isfinite(number) else None
+
+
 def clean_keypoints(keypoints: np.ndarray) -> np.ndarray:
     """Mark keypoints with ``c <= 0`` missing (``x = y = c = 0``) in a copy of a ``(..., 3)`` array.
 
@@ -86,13 +104,37 @@ def clean_keypoints(keypoints: np.ndarray) -> np.ndarray:
     return out
 
 
+def offscreen(keypoints: np.ndarray, width: int, height: int) -> np.ndarray:
+    """``(T, N)`` True where a detected keypoint lies more than :data:`OFFSCREEN_MARGIN` of the
+    image size beyond the border of a ``width`` x ``height`` image."""
+    x, y, valid = keypoints[..., 0], keypoints[..., 1], keypoints[..., 2] > 0
+    margin_x, margin_y = OFFSCREEN_MARGIN * width, OFFSCREEN_MARGIN * height
+    outside = (x < -margin_x) | (x > width + margin_x) | (y < -margin_y) | (y > height + margin_y)
+    return valid & outside
+
+
+def check_onscreen(view: View, where: str | Path | None) -> np.ndarray:
+    """The :func:`offscreen` mask of ``view``; :class:`InputError` when most of it is off-screen."""
+    mask = offscreen(view.keypoints, view.width, view.height)
+    detected = int(np.sum(view.keypoints[..., 2] > 0))
+    if detected and mask.sum() > MAX_OFFSCREEN * detected:
+        x, y = view.keypoints[mask][0, :2]
+        raise InputError(
+            f"view {view.name!r}: {100 * mask.sum() / detected:.0f} % of the keypoints lie outside the "
+            f"{view.width}x{view.height} image (e.g. {x:.1f}, {y:.1f}): the image size (--width/--height) or the "
+            "units (normalised coordinates?) are wrong",
+            where,
+        )
+    return mask
+
+
 def validate_clip(clip: KeypointClip, path: str | Path | None = None) -> KeypointClip:
     """Check a clip; raise :class:`InputError` naming ``path`` (default ``clip.source``) on a problem.
 
     Checks: known layout, 1 to ``MAX_VIEWS`` uniquely named views, equal frame counts, the joint
-    count of the layout, finite values, confidences in ``[0, 1]``, a positive fps and image size,
-    at least one frame and one detected keypoint, and keypoints no further than ``MAX_OUTSIDE``
-    times the image size beyond the image border. Returns the clip.
+    count of the layout, finite values, confidences in ``[0, 1]``, a positive fps and image size
+    (at most :data:`MAX_IMAGE_SIDE`), at least one frame and one detected keypoint, and no view
+    mostly off-screen (:func:`check_onscreen`). Returns the clip.
     """
     where = path if path is not None else (clip.source or None)
     if clip.layout not in LAYOUTS:
@@ -134,17 +176,6 @@ def _validate_view(view: View, count: int, layout: str, where: str | Path | None
     conf = kp[..., 2]
     if np.any(conf < 0) or np.any(conf > 1):
         raise InputError(f"{label}: confidence outside [0, 1] (got {conf.min():g} to {conf.max():g})", where)
-    if not (view.width > 0 and view.height > 0):
-        raise InputError(f"{label}: image size must be positive, got {view.width}x{view.height}", where)
-    valid = conf > 0
-    if np.any(valid):
-        x, y = kp[..., 0][valid], kp[..., 1][valid]
-        margin_x, margin_y = MAX_OUTSIDE * view.width, MAX_OUTSIDE * view.height
-        outside = (x < -margin_x) | (x > view.width + margin_x) | (y < -margin_y) | (y > view.height + margin_y)
-        if np.any(outside):
-            frame = int(np.argwhere(valid)[np.argmax(outside)][0])
-            raise InputError(
-                f"{label}: keypoint ({x[outside][0]:.1f}, {y[outside][0]:.1f}) in frame {frame} lies far outside "
-                f"the {view.width}x{view.height} image (wrong --width/--height or normalised coordinates?)",
-                where,
-            )
+    if not (0 < view.width <= MAX_IMAGE_SIDE and 0 < view.height <= MAX_IMAGE_SIDE):
+        raise InputError(f"{label}: image size must be 1 to {MAX_IMAGE_SIDE} pixels, got {view.width}x{view.height}", where)
+    check_onscreen(view, where)

@@ -14,6 +14,9 @@ Sources of the orders (checked against the projects' documentation):
   neck, head top and the six foot keypoints.
 * ``halpe26``: Halpe full-body 26 body keypoints (AlphaPose ``halpe26``, RTMPose ``body8-halpe26``).
 * ``mediapipe33``: MediaPipe Pose / BlazePose 33 landmarks.
+* ``wholebody133``: COCO-WholeBody 133 keypoints (MMPose ``coco_wholebody``, RTMW, DWPose): the
+  17 COCO body keypoints, 6 foot keypoints (big toe, small toe, heel; left then right), 68 face,
+  21 left-hand and 21 right-hand keypoints.
 """
 
 from __future__ import annotations
@@ -57,11 +60,13 @@ LAYOUTS: dict[str, tuple[str, ...]] = {
         "left_thumb", "right_thumb", "left_hip", "right_hip", "left_knee", "right_knee",
         "left_ankle", "right_ankle", "left_heel", "right_heel", "left_foot_index", "right_foot_index",
     ),
+    "wholebody133": _COCO17 + _FEET + tuple(f"face_{i}" for i in range(68))
+    + tuple(f"left_hand_{i}" for i in range(21)) + tuple(f"right_hand_{i}" for i in range(21)),
 }
 
 #: Keypoint count -> the layout assumed for it when none is given (25 is ambiguous: see
 #: :func:`flex2anim.keypoints.openpose.guess_body25_variant`).
-LAYOUT_BY_COUNT: dict[int, str] = {17: "coco17", 18: "coco18", 25: "body25b", 26: "halpe26", 33: "mediapipe33"}
+LAYOUT_BY_COUNT: dict[int, str] = {17: "coco17", 18: "coco18", 25: "body25b", 26: "halpe26", 33: "mediapipe33", 133: "wholebody133"}
 
 
 def layout_names(layout: str) -> tuple[str, ...]:
@@ -75,3 +80,10 @@ def layout_names(layout: str) -> tuple[str, ...]:
 def num_keypoints(layout: str) -> int:
     """Number of keypoints of ``layout``."""
     return len(layout_names(layout))
+
+
+def is_prefix_layout(layout: str, of: str) -> bool:
+    """Whether ``layout``'s keypoints are the first keypoints of layout ``of`` (``coco17`` of
+    ``wholebody133``, ``body25b`` or ``halpe26``), so that ``of`` data can be read as ``layout``."""
+    names, longer = layout_names(layout), layout_names(of)
+    return len(names) < len(longer) and longer[: len(names)] == names

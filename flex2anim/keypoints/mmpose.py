@@ -9,7 +9,11 @@ Accepted shapes, where an *instance* is ``{"keypoints": [[x, y], ...], "keypoint
 * one image's predictions: ``[instance, ...]`` (a one-frame clip).
 
 Several instances in a frame: the person tracker, with ``bbox_score`` (else the mean keypoint
-score) as the quality. The layout follows from the keypoint count (17 ``coco17``, 26 ``halpe26``).
+score) as the quality. The layout follows from the keypoint count (17 ``coco17``, 26 ``halpe26``,
+133 ``wholebody133`` for the ``wholebody``/RTMW/DWPose models).
+
+3-D output (the ``body3d_pose_lifter_demo`` and the 3-D inferencer: ``keypoints`` as
+``[x, y, z]`` in metres, ``meta_info.dataset_name`` ``h36m``) is refused: it is not image keypoints.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import numpy as np
 
 from flex2anim.errors import InputError
 from flex2anim.keypoints.assemble import RawView
+from flex2anim.keypoints.clip import finite_number
 from flex2anim.keypoints.tracker import select_person
 
 
@@ -36,6 +41,9 @@ def is_mmpose(data: Any) -> bool:
 def read_mmpose(path: Path, data: Any) -> RawView:
     """One view from MMPose predictions (see the module docstring)."""
     frames = _frames(data, path)
+    meta = data.get("meta_info") if isinstance(data, dict) else None
+    dataset = meta.get("dataset_name") if isinstance(meta, dict) else None
+    dataset = dataset if isinstance(dataset, str) else None
     numbers = np.array([number for number, _ in frames], dtype=int)
     if len(set(numbers.tolist())) != len(numbers):
         raise InputError("two entries have the same frame_id", path)
@@ -45,7 +53,7 @@ def read_mmpose(path: Path, data: Any) -> RawView:
     for number, instances in frames:
         people, scores = [], []
         for i, instance in enumerate(instances):
-            keypoints, score = _instance(instance, f"frame {number} instance {i}", path)
+            keypoints, score = _instance(instance, f"frame {number} instance {i}", path, dataset)
             if count is None:
                 count = keypoints.shape[0]
             elif keypoints.shape[0] != count:
@@ -84,15 +92,22 @@ def _list(value: Any, what: str, path: Path) -> list:
     return value
 
 
-def _instance(instance: Any, what: str, path: Path) -> tuple[np.ndarray, float | None]:
+def _instance(instance: Any, what: str, path: Path, dataset: str | None) -> tuple[np.ndarray, float | None]:
     if not isinstance(instance, dict) or "keypoints" not in instance:
         raise InputError(f"{what}: needs keypoints and keypoint_scores", path)
     try:
         xy = np.array(instance["keypoints"], dtype=np.float64)
         scores = np.array(instance.get("keypoint_scores", np.ones(len(xy))), dtype=np.float64)
-    except (TypeError, ValueError):
+    except (OverflowError, TypeError, ValueError):
         raise InputError(f"{what}: keypoints must be [[x, y], ...] numbers", path) from None
-    if xy.ndim != 2 or xy.shape[1] < 2 or scores.shape != (xy.shape[0],):
+    if xy.ndim == 2 and xy.shape[1] == 3:
+        source = f" (dataset {dataset})" if dataset else ""
+        raise InputError(
+            f"{what}: keypoints are [x, y, z]: this is MMPose 3-D output{source}, not image keypoints; "
+            "pass the 2-D predictions (MMPoseInferencer with a 2-D model, or the 2-D demo's --save-predictions)",
+            path,
+        )
+    if xy.ndim != 2 or xy.shape[1] != 2 or scores.shape != (xy.shape[0],):
         raise InputError(f"{what}: keypoints must be [[x, y], ...] with one keypoint_score each", path)
     keypoints = np.concatenate([xy[:, :2], scores[:, None]], axis=1)
     if not np.all(np.isfinite(keypoints)):
@@ -101,5 +116,6 @@ def _instance(instance: Any, what: str, path: Path) -> tuple[np.ndarray, float |
     score = instance.get("bbox_score")
     if isinstance(score, list) and score:
         score = score[0]
-    quality = float(np.clip(score, 0.0, 1.0)) if isinstance(score, (int, float)) and not isinstance(score, bool) else None
+    score = finite_number(score)
+    quality = float(np.clip(score, 0.0, 1.0)) if score is not None else None
     return keypoints, quality

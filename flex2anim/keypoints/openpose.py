@@ -1,8 +1,12 @@
 """OpenPose per-frame JSON folders (one folder per camera), including Pose2Sim trial folders.
 
-A camera folder holds one file per frame, ``{"people": [{"pose_keypoints_2d": [x, y, c, ...]}]}``;
-the frame number is the last group of digits in the file name (``cam01.0042.json``,
-``video_000000000042_keypoints.json``); frames without a file are missing. Several people in a
+A camera folder holds one file per frame, ``{"version": 1.3, "people": [{"person_id": [-1],
+"pose_keypoints_2d": [x, y, c, ...], "face_keypoints_2d": [...], ...}]}`` (OpenPose 1.2 to 1.7;
+before 1.2 the key was ``pose_keypoints``); only the body keypoints are read, confidences are
+clipped to ``[0, 1]`` (real BODY_25 files reach about 1.04). The frame number is the last group
+of digits in the file name (``cam01.0042.json``, ``video_000000000042_keypoints.json``); frames
+without a file are missing; a folder holding several videos' frames needs ``sequence``
+(:mod:`flex2anim.keypoints.frames`). One frame file is a one-frame clip. Several people in a
 frame: :func:`flex2anim.keypoints.tracker.select_person`.
 
 Pose2Sim: a trial folder holds ``pose/camNN_json/`` (raw detections) and, after person
@@ -29,6 +33,7 @@ else:  # pragma: no cover
 from flex2anim.errors import InputError
 from flex2anim.keypoints.assemble import RawView
 from flex2anim.keypoints.coco import flat_triples
+from flex2anim.keypoints.frames import frame_numbers, split_name
 from flex2anim.keypoints.project_json import load_json
 from flex2anim.keypoints.tracker import select_person
 
@@ -67,16 +72,28 @@ def camera_name(folder: Path) -> str:
     return name[: -len("_json")] if name.lower().endswith("_json") and len(name) > 5 else name
 
 
-def read_camera_folder(folder: Path, width: int | None = None, height: int | None = None) -> RawView:
-    """One camera's frames; image size and fps from Pose2Sim files when they are found."""
+def read_camera_folder(
+    folder: Path, width: int | None = None, height: int | None = None, sequence: str | None = None
+) -> RawView:
+    """One camera's frames; image size and fps from Pose2Sim files when they are found.
+
+    ``sequence`` picks one video's frames when the folder holds several (:mod:`frames`).
+    """
     files = sorted(f for f in folder.iterdir() if f.suffix.lower() == ".json" and f.is_file())
     if not files:
         raise InputError("empty folder: no OpenPose JSON files", folder)
-    numbers = [_frame_number(f) for f in files]
-    if any(n is None for n in numbers):
-        numbers = list(range(len(files)))
-    if len(set(numbers)) != len(numbers):
-        raise InputError("two files have the same frame number", folder)
+    kept, numbers = frame_numbers([f.stem for f in files], folder, sequence)
+    return _camera_view(camera_name(folder), folder, [files[i] for i in kept], numbers, width, height)
+
+
+def read_frame_file(path: Path, width: int | None = None, height: int | None = None) -> RawView:
+    """One OpenPose frame file as a one-frame clip (its folder is searched for Pose2Sim files)."""
+    return _camera_view(path.stem, path.parent, [path], None, width, height)
+
+
+def _camera_view(
+    name: str, folder: Path, files: list[Path], numbers: np.ndarray | None, width: int | None, height: int | None
+) -> RawView:
     candidates: list[list[np.ndarray]] = []
     count: int | None = None
     for path in files:
@@ -88,21 +105,16 @@ def read_camera_folder(folder: Path, width: int | None = None, height: int | Non
                 raise InputError(f"{person.shape[0]} keypoints per person, earlier files have {count}", path)
         candidates.append(people)
     if count is None:
-        raise InputError("no person detected in any frame", folder)
+        raise InputError("no person detected in any frame", folder if len(files) > 1 else files[0])
     notes: list[str] = []
     if width is None:
         size = pose2sim_image_size(folder, notes)
         width, height = size if size else (None, None)
     fps = pose2sim_frame_rate(folder, notes)
     return RawView(
-        name=camera_name(folder), keypoints=select_person(candidates), path=folder,
-        frames=np.array(numbers, dtype=int), width=width, height=height, fps=fps, notes=tuple(notes),
+        name=name, keypoints=select_person(candidates), path=folder if len(files) > 1 else files[0],
+        frames=numbers, width=width, height=height, fps=fps, notes=tuple(notes),
     )
-
-
-def _frame_number(path: Path) -> int | None:
-    digits = re.findall(r"\d+", path.stem)
-    return int(digits[-1]) if digits else None
 
 
 def _read_people(path: Path) -> list[np.ndarray]:
@@ -113,10 +125,11 @@ def _read_people(path: Path) -> list[np.ndarray]:
     for i, person in enumerate(data["people"]):
         if not isinstance(person, dict):
             raise InputError(f"person {i} must be an object", path)
-        values = person.get("pose_keypoints_2d")
+        values = person.get("pose_keypoints_2d", person.get("pose_keypoints"))  # OpenPose < 1.2: pose_keypoints
         if values is None or values == []:  # Pose2Sim writes {} for a frame without its person
             continue
         array = flat_triples(values, f"person {i}: pose_keypoints_2d", path)
+        array[:, 2] = np.clip(array[:, 2], 0.0, 1.0)  # OpenPose scores reach slightly above 1
         if np.any(array[:, 2] > 0):
             people.append(array)
     return people
@@ -167,7 +180,7 @@ def pose2sim_image_size(folder: Path, notes: list[str]) -> tuple[int, int] | Non
     Calibration sections are matched to the camera by the number in their names
     (``cam_01`` <-> ``cam01_json``); when no section matches, a size shared by all cameras is used.
     """
-    number = _frame_number(Path(camera_name(folder)))
+    number = split_name(camera_name(folder))[1]
     for directory in _ancestors(folder)[1:]:
         for calib in _calibration_files(directory):
             sizes = _calibration_sizes(calib)
