@@ -9,6 +9,7 @@ import sys
 import click
 
 from flex2anim import __version__
+from flex2anim.commands.output_paths import SIGTERM_EXIT, Terminated
 from flex2anim.errors import InputError
 
 #: command name -> (module in flex2anim.commands, function, one-line help)
@@ -54,6 +55,9 @@ def main(argv: list[str] | None = None) -> None:
     except InputError as error:
         click.echo(f"flex2anim: error: {error}", err=True)
         sys.exit(2)
+    except Terminated:
+        click.echo("flex2anim: terminated (SIGTERM)", err=True)
+        sys.exit(SIGTERM_EXIT)
     except click.exceptions.Abort:
         click.echo("flex2anim: aborted", err=True)
         sys.exit(130)

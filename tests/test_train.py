@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from flex2anim.cli import main
+from flex2anim.data.clips import clip_split, save_clip_file, synthetic_clip
 from flex2anim.errors import InputError
 from flex2anim.model import load_model
 from flex2anim.training.config import TrainConfig, load_config
@@ -106,3 +107,16 @@ def test_existing_run_needs_resume_and_resume_needs_a_run(tmp_path, clip_file, s
         with pytest.raises(SystemExit) as exit_info:
             _train(clip_file, out, extra)
         assert exit_info.value.code == 2  # one-line error, no traceback
+
+
+def test_too_few_clips_for_a_validation_split_is_a_one_line_error(tmp_path, capsys) -> None:
+    rng = np.random.default_rng(1)
+    names = [n for n in (f"clip{i}" for i in range(40)) if clip_split(n, 0.05) == "train"][:3]
+    save_clip_file([synthetic_clip(rng, frames=40, name=n) for n in names], tmp_path / "three.npz")
+    with pytest.raises(SystemExit) as exit_info:
+        main(["train", "--data", str(tmp_path / "three.npz"), "--out", str(tmp_path / "run"), "--no-progress",
+              "--device", "cpu", "--set", "val_fraction=0.05"])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "3 clips give 3 training and 0 validation clips" in err[0] and "about 40" in err[0]
+    assert not (tmp_path / "run").exists()

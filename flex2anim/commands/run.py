@@ -7,8 +7,10 @@ Two ways to name outputs:
 * ``--out-dir DIR`` with ``--format bvh,glb``: each INPUT is a clip of its own, written to
   ``DIR/<input name>.<format>`` (the input's file name without its extension, or its folder name).
 
-Everything is read, checked and computed before any file appears: outputs are written into a
-hidden staging folder beside each target and moved into place only when all of them succeeded.
+Every output path is checked before any work (:mod:`flex2anim.commands.output_paths`: never an
+input, never a folder, a writable folder). Everything is read, checked and computed before any
+file appears: outputs are written into a hidden staging folder beside each target and moved into
+place only when all of them succeeded; an error, Ctrl-C or SIGTERM removes the staging folders.
 """
 
 from __future__ import annotations
@@ -19,10 +21,11 @@ import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Iterable
 
 import click
 
+from flex2anim.commands.output_paths import check_output_folder, check_output_paths, sigterm_as_exit
 from flex2anim.errors import InputError
 
 if TYPE_CHECKING:
@@ -71,12 +74,14 @@ def per_camera_bvh_path(path: Path, view_name: str) -> Path:
 def plan_jobs(
     inputs: tuple[Path, ...], outputs: tuple[Path, ...], out_dir: Path | None, formats: str | None, preview: Path | None
 ) -> list[ClipJob]:
-    """The clips and their outputs, checked (formats known, no file written twice)."""
+    """The clips and their outputs, checked (formats known, no file written twice, no output
+    that is an input, a folder or inside an input folder: :func:`check_output_paths`)."""
     if not inputs:
         raise InputError("no input given")
     if bool(outputs) == (out_dir is not None):
         raise InputError("give either -o/--output (one clip from all inputs) or --out-dir (one clip per input)")
     if out_dir is not None:
+        check_output_folder(out_dir)
         if preview is not None:
             raise InputError("--preview names one file; with --out-dir add png, gif or mp4 to --format")
         names = [f.strip().lower().lstrip(".") for f in (formats or "bvh,glb").split(",") if f.strip()]
@@ -99,6 +104,7 @@ def plan_jobs(
     every = [p.resolve() for job in jobs for p in job.outputs]
     if len(set(every)) != len(every):
         raise InputError("the same output file is named twice")
+    check_output_paths([p for job in jobs for p in job.outputs], inputs)
     return jobs
 
 
@@ -146,14 +152,26 @@ class _Staging:
         self._created: list[Path] = []
 
     def path_for(self, target: Path) -> Path:
-        """Where to write ``target`` now; it appears at ``target`` on :meth:`commit`."""
+        """Where to write ``target`` now; it appears at ``target`` on :meth:`commit`.
+
+        Raises :class:`InputError` when the folder cannot be created or written to.
+        """
         folder = target.parent.resolve()
         if folder not in self._folders:
             missing = [p for p in [folder, *folder.parents] if not p.exists()]
-            folder.mkdir(parents=True, exist_ok=True)
-            self._created.extend(missing)
-            self._folders[folder] = (target.parent, Path(tempfile.mkdtemp(prefix=".flex2anim-", dir=folder)))
+            try:
+                folder.mkdir(parents=True, exist_ok=True)
+                self._created.extend(missing)
+                self._folders[folder] = (target.parent, Path(tempfile.mkdtemp(prefix=".flex2anim-", dir=folder)))
+            except OSError as error:
+                self._created.extend(p for p in missing if p.exists())
+                raise InputError(f"cannot write to the folder {folder}: {error.strerror or error}", target) from None
         return self._folders[folder][1] / target.name
+
+    def prepare(self, targets: Iterable[Path]) -> None:
+        """Create the staging folders of ``targets`` now (finding unwritable folders before any work)."""
+        for target in targets:
+            self.path_for(target)
 
     def commit(self) -> list[Path]:
         """Move every staged file (with companions such as a glTF ``.bin``) into place."""
@@ -234,8 +252,10 @@ def write_outputs(
               help="BVH length units (m imports at human size in Blender with default settings).")
 @click.option("--fps", type=float, help="Frame rate override.")
 @click.option("--layout", help="Keypoint layout override (see `flex2anim inspect`).")
-@click.option("--width", type=int, help="Image width in pixels, when the input does not say.")
-@click.option("--height", type=int, help="Image height in pixels, when the input does not say.")
+@click.option("--width", type=int, help="Image width in pixels of every view (overrides the input's).")
+@click.option("--height", type=int, help="Image height in pixels of every view (overrides the input's).")
+@click.option("--view-names", help="Comma-separated new view names, one per view (e.g. the same file given twice).")
+@click.option("--sequence", help="Which video's frames to read where a folder or file holds several (see the error listing them).")
 @click.option("--focal", help="Focal length in image units (f_px / max(w, h)), one or one per view comma-separated; default 1.0.")
 @click.option("--reference-view", help="View (name or index) that defines the world frame; default: the most confident.")
 @click.option("--root-motion", type=click.Choice(["world", "in-place"]), default="world", show_default=True,
@@ -255,7 +275,7 @@ def write_outputs(
 @click.option("--preview", type=click.Path(path_type=Path), help="Also render a preview (.png contact sheet, .gif/.mp4 animation).")
 def run(inputs: tuple[Path, ...], outputs: tuple[Path, ...], out_dir: Path | None, formats: str | None,
         model_path: Path | None, device: str, units: str, fps: float | None, layout: str | None, width: int | None,
-        height: int | None, focal: str | None, reference_view: str | None, root_motion: str, per_camera: bool,
+        height: int | None, view_names: str | None, sequence: str | None, focal: str | None, reference_view: str | None, root_motion: str, per_camera: bool,
         no_contact_smoothing: bool, no_foot_lock: bool, no_floor: bool, smooth_rotations: float,
         no_refine: bool, rig: str, refine_iterations: int | None, refine_time: float | None,
         preview: Path | None) -> None:
@@ -272,11 +292,13 @@ def run(inputs: tuple[Path, ...], outputs: tuple[Path, ...], out_dir: Path | Non
     from tqdm import tqdm
 
     from flex2anim.cleanup import CleanupOptions
+    from flex2anim.commands.keypoints import parse_view_names
     from flex2anim.inference import RunOptions, load_flex_model, reconstruct, resolve_device
     from flex2anim.keypoints import load_keypoints
     from flex2anim.normalize import DEFAULT_FOCAL
 
     jobs = plan_jobs(inputs, outputs, out_dir, formats, preview)
+    names = parse_view_names(view_names)
     if smooth_rotations < 0:
         raise InputError(f"--smooth-rotations must not be negative, got {smooth_rotations}")
     refine_options = None if no_refine else refine_options_from_cli(rig, refine_iterations, refine_time, focal is not None)
@@ -290,25 +312,37 @@ def run(inputs: tuple[Path, ...], outputs: tuple[Path, ...], out_dir: Path | Non
             smooth_rotations=smooth_rotations,
         ),
     )
-    clips = [load_keypoints(job.inputs, layout=layout, fps=fps, width=width, height=height) for job in jobs]
-    for clip in clips:
-        for note in clip.notes:
-            click.echo(f"flex2anim: note: {clip.source}: {note}", err=True)
-    torch_device = resolve_device(device)
-    model = load_flex_model(model_path, torch_device)
     staging = _Staging()
-    show = sys.stderr.isatty() or len(jobs) > 1
-    try:
-        total = sum(clip.num_frames for clip in clips)
-        with tqdm(total=total, desc="flex2anim run", unit="frame", disable=not show, file=sys.stderr) as bar:
-            for job, clip in zip(jobs, clips):
-                reconstruction = reconstruct(clip, model, options, device=torch_device, progress=bar.update)
-                for line in refinement_summary(reconstruction, clip):
-                    click.echo(f"flex2anim: {clip.source}: {line}", err=True)
-                write_outputs(reconstruction, clip, job.outputs, staging, units, per_camera)
-        written = staging.commit()
-    except BaseException:
-        staging.discard()
-        raise
+    with sigterm_as_exit():
+        try:
+            staging.prepare(p for job in jobs for p in job.outputs)
+            clips = [
+                load_keypoints(job.inputs, layout=layout, fps=fps, width=width, height=height, view_names=names,
+                               sequence=sequence)
+                for job in jobs
+            ]
+            if per_camera:
+                extra = [per_camera_bvh_path(p, view.name) for job, clip in zip(jobs, clips) for p in job.outputs
+                         if p.suffix.lower() == ".bvh" for view in clip.views]
+                check_output_paths(extra, inputs)
+            for clip in clips:
+                for note in clip.notes:
+                    click.echo(f"flex2anim: note: {clip.source}: {note}", err=True)
+                for warning in clip.warnings:
+                    click.echo(f"flex2anim: warning: {clip.source}: {warning}", err=True)
+            torch_device = resolve_device(device)
+            model = load_flex_model(model_path, torch_device)
+            show = sys.stderr.isatty() or len(jobs) > 1
+            total = sum(clip.num_frames for clip in clips)
+            with tqdm(total=total, desc="flex2anim run", unit="frame", disable=not show, file=sys.stderr) as bar:
+                for job, clip in zip(jobs, clips):
+                    reconstruction = reconstruct(clip, model, options, device=torch_device, progress=bar.update)
+                    for line in refinement_summary(reconstruction, clip):
+                        click.echo(f"flex2anim: {clip.source}: {line}", err=True)
+                    write_outputs(reconstruction, clip, job.outputs, staging, units, per_camera)
+            written = staging.commit()
+        except BaseException:
+            staging.discard()
+            raise
     for path in written:
         click.echo(str(path))

@@ -13,7 +13,8 @@ WORST_JOINTS = 5
 
 def describe_clip(clip: KeypointClip) -> str:
     """Several lines: source, layout, fps, frames, then per view its image size (and whether it
-    was estimated), missing-joint rate, frames without any keypoint and its worst joints."""
+    was estimated), missing-joint rate, frames without any keypoint and its worst joints, then
+    the clip's notes and warnings."""
     names = layout_names(clip.layout)
     lines = [
         f"source: {clip.source}",
@@ -33,4 +34,5 @@ def describe_clip(clip: KeypointClip) -> str:
         if worst:
             lines.append("    most missing: " + ", ".join(f"{names[j]} {100 * rate[j]:.0f}%" for j in worst))
     lines.extend(f"note: {note}" for note in clip.notes)
+    lines.extend(f"warning: {warning}" for warning in clip.warnings)
     return "\n".join(lines)

@@ -5,9 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Sequence
 
+import numpy as np
 import torch
 
-from flex2anim.data.clips import Clip, build_clip_cache, load_clip_file
+from flex2anim.data.clips import Clip, build_clip_cache, load_clip_file, split_clips
 from flex2anim.data.dataset import FlexDataset, make_validation_batches
 from flex2anim.errors import InputError
 from flex2anim.training.config import TrainConfig
@@ -17,6 +18,19 @@ VALIDATION_SETS: dict[str, float] = {"clean": 0.0, "noisy": 1.0}
 VALIDATION_VIEWS = 4
 #: Seed offset between the sample streams of data-parallel ranks.
 _RANK_SEED_STRIDE = 7919
+
+
+def check_split(clips: Sequence[Clip], val_fraction: float, source: str) -> None:
+    """:class:`InputError` unless both the training and the validation split hold a clip."""
+    counts = {split: len(split_clips(clips, split, val_fraction)) for split in ("train", "val")}
+    if not counts["train"] or not counts["val"]:
+        advice = f"about {int(np.ceil(2 / val_fraction))} or more clips" if 0 < val_fraction < 1 else "more clips"
+        raise InputError(
+            f"{len(clips)} clips give {counts['train']} training and {counts['val']} validation clips "
+            f"(validation fraction {val_fraction:g}, chosen by file name): give {advice}, or set the fraction "
+            "with --set val_fraction=0.3",
+            source,
+        )
 
 
 def training_dataset(clips: Sequence[Clip], config: TrainConfig, rank: int = 0) -> FlexDataset:

@@ -9,7 +9,7 @@ import torch
 
 from flex2anim.data.dataset import collate, worker_init_fn
 from flex2anim.training.config import TrainConfig
-from flex2anim.training.datasets import load_clips, training_dataset, validation_sets
+from flex2anim.training.datasets import check_split, load_clips, training_dataset, validation_sets
 from flex2anim.training.distributed import barrier, init_distributed, shutdown_distributed
 from flex2anim.training.trainer import TrainResult, fit
 
@@ -31,6 +31,7 @@ def run_training(
         clips = load_clips(data_folders, workers=1, progress=progress and context.is_main)
         if context.is_main:
             barrier(context)
+        check_split(clips, config.val_fraction, ", ".join(map(str, data_folders)))
         dataset = training_dataset(clips, config, rank=context.rank)
         val_sets = validation_sets(clips, config) if context.is_main else {}
         return fit(
