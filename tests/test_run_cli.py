@@ -183,3 +183,120 @@ def test_shipped_example_end_to_end(tmp_path: Path) -> None:
     assert 1.2 < np.median(height) < 2.2
     assert abs(np.percentile(points[:, :, 1].min(axis=1), 5)) < 0.05
     np.testing.assert_allclose(motion.root_positions[0, [0, 2]], 0.0, atol=1e-6)
+
+
+def _assert_refused(code: int, stdout: str, stderr: str, words: str) -> None:
+    lines = stderr.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and lines[0].startswith("flex2anim: error: ") and words in lines[0], stderr
+    assert stdout == "" and "Traceback" not in stderr
+
+
+@pytest.mark.parametrize("how", ["out_dir", "same_path", "dot_dot", "symlink"])
+def test_an_output_that_is_an_input_is_refused_and_the_input_kept(
+    tmp_path: Path, standin: None, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch, how: str
+) -> None:
+    clip = _write(tmp_path / "walk.json", _clip_json(10))
+    before = clip.read_bytes()
+    (tmp_path / "sub").mkdir()
+    monkeypatch.chdir(tmp_path)
+    args = {
+        "out_dir": ["walk.json", "--out-dir", ".", "--format", "bvh,json"],
+        "same_path": ["walk.json", "-o", "walk.json"],
+        "dot_dot": ["walk.json", "-o", "sub/../walk.json"],
+        "symlink": ["walk.json", "-o", "link.json"],
+    }[how]
+    if how == "symlink":
+        (tmp_path / "link.json").symlink_to(clip)
+    code, stdout, stderr = _run(args, capsys)
+    _assert_refused(code, stdout, stderr, "it would be overwritten")
+    assert clip.read_bytes() == before
+    assert not list(tmp_path.glob(".flex2anim-*")) and not (tmp_path / "walk.bvh").exists()
+
+
+def test_outputs_inside_an_input_folder_or_onto_a_folder_are_refused(
+    tmp_path: Path, standin: None, capsys: pytest.CaptureFixture
+) -> None:
+    camera = tmp_path / "cam01_json"
+    camera.mkdir()
+    frame = {"people": [{"pose_keypoints_2d": [v for j in range(25) for v in (100.0 + j, 200.0 + 10 * j, 0.9)]}]}
+    _write(camera / "cam01.0000.json", frame)
+    code, stdout, stderr = _run([str(camera), "-o", str(camera / "out.json")], capsys)
+    _assert_refused(code, stdout, stderr, "inside the input folder")
+    clip = _write(tmp_path / "walk.json", _clip_json(10))
+    (tmp_path / "walk.bvh").mkdir()
+    code, stdout, stderr = _run([str(clip), "-o", str(tmp_path / "walk.bvh")], capsys)
+    _assert_refused(code, stdout, stderr, "the output is a folder")
+    code, stdout, stderr = _run([str(clip), "--out-dir", str(clip)], capsys)
+    assert code == 2 and "is a file" in stderr  # click's usage error
+    code, stdout, stderr = _run([str(clip), "-o", str(clip / "x.bvh")], capsys)
+    _assert_refused(code, stdout, stderr, "is a file, not a folder")
+    assert _files(tmp_path) == {"cam01_json", "cam01_json/cam01.0000.json", "walk.json", "walk.bvh"}
+
+
+@pytest.mark.skipif(os.name != "posix" or os.geteuid() == 0, reason="root may write into read-only folders")
+def test_a_read_only_output_folder_is_refused_before_any_work(
+    tmp_path: Path, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def no_model(path, device):
+        raise AssertionError("the model was loaded before the output folder was checked")
+
+    monkeypatch.setattr(flex2anim.inference, "load_flex_model", no_model)
+    clip = _write(tmp_path / "walk.json", _clip_json(10))
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o555)
+    try:
+        code, stdout, stderr = _run([str(clip), "-o", str(locked / "walk.bvh")], capsys)
+    finally:
+        locked.chmod(0o755)
+    _assert_refused(code, stdout, stderr, "cannot write to the folder")
+    assert not any(locked.iterdir())
+
+
+def test_view_names_let_one_file_be_two_views(tmp_path: Path, standin: None, capsys: pytest.CaptureFixture) -> None:
+    clip = _write(tmp_path / "one.json", _clip_json(10, ("front",)))
+    code, _, stderr = _run([str(clip), str(clip), "-o", str(tmp_path / "twice.bvh")], capsys)
+    _assert_refused(code, "", stderr, "--view-names")
+    code, _, stderr = _run([str(clip), str(clip), "--view-names", "a,b", "-o", str(tmp_path / "twice.bvh"),
+                            "--per-camera"], capsys)
+    assert code == 0, stderr
+    assert {"twice.bvh", "twice.a.bvh", "twice.b.bvh"} <= _files(tmp_path)
+
+
+def test_sigterm_during_reconstruction_leaves_no_staging_folder(
+    tmp_path: Path, standin: None, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import signal
+
+    def terminated(*args, **kwargs):
+        os.kill(os.getpid(), signal.SIGTERM)
+        raise AssertionError("SIGTERM did not stop the run")
+
+    monkeypatch.setattr(flex2anim.inference, "reconstruct", terminated)
+    clip = _write(tmp_path / "walk.json", _clip_json(10))
+    out = tmp_path / "out"
+    before = signal.getsignal(signal.SIGTERM)
+    code, stdout, stderr = _run([str(clip), "-o", str(out / "walk.bvh"), "-o", str(tmp_path / "walk.glb")], capsys)
+    assert code == 143 and stderr.strip() == "flex2anim: terminated (SIGTERM)" and stdout == ""
+    assert _files(tmp_path) == {"walk.json"}  # no hidden .flex2anim-* folder, no created out/
+    assert signal.getsignal(signal.SIGTERM) == before
+
+
+def test_an_unwritable_output_folder_is_refused_before_any_work_even_as_root(
+    tmp_path: Path, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The same refusal as above where permissions cannot stop root: the staging folder cannot be made."""
+    import tempfile
+
+    def denied(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    def no_model(path, device):
+        raise AssertionError("the model was loaded before the output folder was checked")
+
+    monkeypatch.setattr(tempfile, "mkdtemp", denied)
+    monkeypatch.setattr(flex2anim.inference, "load_flex_model", no_model)
+    clip = _write(tmp_path / "walk.json", _clip_json(10))
+    code, stdout, stderr = _run([str(clip), "-o", str(tmp_path / "new" / "walk.bvh")], capsys)
+    _assert_refused(code, stdout, stderr, "cannot write to the folder")
+    assert "Permission denied" in stderr and _files(tmp_path) == {"walk.json"}

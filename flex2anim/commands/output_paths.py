@@ -45,12 +45,6 @@ def check_output_paths(outputs: Iterable[Path], inputs: Iterable[Path]) -> None:
                 raise InputError(f"cannot create the output: {blocker} is a file, not a folder", given)
 
 
-def check_output_folder(folder: Path) -> None:
-    """Refuse an ``--out-dir`` that is a file."""
-    if folder.exists() and not folder.is_dir():
-        raise InputError("--out-dir is a file, not a folder", folder)
-
-
 class Terminated(SystemExit):
     """Raised in the main thread on SIGTERM, so that ``finally``/``except`` clean-up runs."""
 

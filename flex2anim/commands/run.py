@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Iterable
 
 import click
 
-from flex2anim.commands.output_paths import check_output_folder, check_output_paths, sigterm_as_exit
+from flex2anim.commands.output_paths import check_output_paths, sigterm_as_exit
 from flex2anim.errors import InputError
 
 if TYPE_CHECKING:
@@ -81,7 +81,6 @@ def plan_jobs(
     if bool(outputs) == (out_dir is not None):
         raise InputError("give either -o/--output (one clip from all inputs) or --out-dir (one clip per input)")
     if out_dir is not None:
-        check_output_folder(out_dir)
         if preview is not None:
             raise InputError("--preview names one file; with --out-dir add png, gif or mp4 to --format")
         names = [f.strip().lower().lstrip(".") for f in (formats or "bvh,glb").split(",") if f.strip()]
