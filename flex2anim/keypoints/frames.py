@@ -22,7 +22,7 @@ _LAST_DIGITS = re.compile(r"(\d+)(?!.*\d)")
 #: Numbered names must fill at least this fraction of their number range to be a video's frames.
 MIN_FILL = 0.2
 #: The fill check applies from this many names on.
-MIN_NAMES_FOR_FILL = 10
+MIN_NAMES_FOR_FILL = 3
 #: More sequences than this (or sequences of fewer than :data:`MIN_SEQUENCE_LENGTH` names on
 #: average) are photos rather than videos.
 MAX_SEQUENCES = 8

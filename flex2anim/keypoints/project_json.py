@@ -21,7 +21,7 @@ import numpy as np
 
 from flex2anim.atomic import atomic_write
 from flex2anim.errors import InputError
-from flex2anim.keypoints.clip import KeypointClip, View, clean_keypoints, validate_clip
+from flex2anim.keypoints.clip import KeypointClip, View, clean_keypoints, finite_number, validate_clip
 from flex2anim.keypoints.layouts import LAYOUTS
 
 FORMAT = "flex2anim.keypoints"
@@ -83,17 +83,26 @@ def _joint(value: Any, view: str, frame: int, joint: int, path: Path) -> tuple[f
     x, y, c = value
     if c is None or c == 0:
         return (0.0, 0.0, 0.0)
-    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in (x, y, c)):
+    values = tuple(finite_number(v) for v in (x, y, c))
+    if any(v is None for v in values):
+        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in (x, y, c)):
+            raise InputError(f"view {view!r} frame {frame} joint {joint}: NaN, infinite or huge value", path)
         raise InputError(f"view {view!r} frame {frame} joint {joint}: x, y, c must be numbers", path)
-    return (float(x), float(y), float(c))
+    return values
 
 
 def _number(value: Any, what: str, path: Path) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise InputError(f"{what} must be a number, got {value!r}", path)
-    if not np.isfinite(value) or value <= 0:
+        raise InputError(f"{what} must be a number, got {_short(value)}", path)
+    number = finite_number(value)
+    if number is None or number <= 0:
         raise InputError(f"{what} must be positive and finite, got {value!r}", path)
-    return float(value)
+    return number
+
+
+def _short(value: Any, limit: int = 40) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def clip_to_json(clip: KeypointClip, decimals: int = 2) -> dict[str, Any]:
