@@ -18,6 +18,11 @@ from flex2anim.keypoints.clip import MAX_IMAGE_SIDE, KeypointClip, View, check_o
 from flex2anim.keypoints.layouts import LAYOUT_BY_COUNT, LAYOUTS, is_prefix_layout
 
 DEFAULT_FPS = 30.0
+#: Longest clip in frames, and how far the views' frame numbers may spread beyond their frame
+#: counts (``MAX_SPAN_FACTOR`` times the longest view, plus ``MAX_GAP``) when aligned.
+MAX_FRAMES = 10**6
+MAX_SPAN_FACTOR = 5
+MAX_GAP = 1000
 #: How far beyond ``[0, 1]`` normalised coordinates may reach (off-screen points).
 NORMALISED_SLACK = 0.5
 #: Common video frame sizes (landscape; portrait sizes are these transposed), smallest first.
@@ -197,6 +202,12 @@ def _align_frames(raws: Sequence[RawView]) -> list[RawView]:
     first = min(int(raw.frames.min()) for raw in numbered if raw.frames.size)
     last = max(int(raw.frames.max()) for raw in numbered if raw.frames.size)
     length = last - first + 1
+    longest = max(len(raw.frames) for raw in numbered)
+    if length > MAX_FRAMES or length > MAX_SPAN_FACTOR * longest + MAX_GAP:
+        raise InputError(
+            f"frame numbers run from {first} to {last} ({length} frames) for at most {longest} frames per view: "
+            "the frame numbers do not belong to one recording", raws[0].path,
+        )
     out = []
     for raw in raws:
         if raw.frames is None:

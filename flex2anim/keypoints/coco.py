@@ -27,7 +27,7 @@ import numpy as np
 
 from flex2anim.errors import InputError
 from flex2anim.keypoints.assemble import RawView
-from flex2anim.keypoints.clip import finite_number
+from flex2anim.keypoints.clip import MAX_IMAGE_SIDE, finite_number
 from flex2anim.keypoints.frames import frame_numbers
 from flex2anim.keypoints.tracker import select_person
 
@@ -71,10 +71,10 @@ def read_coco_annotations(path: Path, data: dict, sequence: str | None = None) -
         name = Path(str(image.get("file_name", image["id"]))).stem
         detections.append({**item, "image_id": name})
     view, kept = _detections(path, detections, sequence, flags="yes", clip_confidence=False)
-    sizes = {
+    sizes = [
         (image.get("width"), image.get("height")) for image in images.values()
         if Path(str(image.get("file_name", image["id"]))).stem in kept
-    }
+    ]
     width, height = _common_size(sizes, path)
     return RawView(view.name, view.keypoints, path, frames=view.frames, width=width, height=height)
 
@@ -161,10 +161,10 @@ def _hashable(value: Any) -> Any:
     return value if isinstance(value, (int, str)) and not isinstance(value, bool) else repr(value)
 
 
-def _common_size(sizes: set, path: Path) -> tuple[int | None, int | None]:
+def _common_size(sizes: list[tuple[Any, Any]], path: Path) -> tuple[int | None, int | None]:
     valid = {
         (int(w), int(h)) for w, h in sizes
-        if all(finite_number(v) is not None and 0 < v < 1e6 for v in (w, h))
+        if all(finite_number(v) is not None and 1 <= v <= MAX_IMAGE_SIDE for v in (w, h))
     }
     if len(valid) > 1:
         listing = ", ".join(f"{w}x{h}" for w, h in sorted(valid))

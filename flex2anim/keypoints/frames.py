@@ -27,14 +27,18 @@ MIN_NAMES_FOR_FILL = 3
 #: average) are photos rather than videos.
 MAX_SEQUENCES = 8
 MIN_SEQUENCE_LENGTH = 3
+#: Largest frame number (a 1000 fps video of 11 days), and the most digits read as one.
+MAX_FRAME_NUMBER = 10**9
+MAX_DIGITS = 18
 #: Example names quoted in messages.
 EXAMPLES = 3
 
 
 def split_name(name: str) -> tuple[str, int | None]:
-    """``"cam01.0042"`` -> ``("cam01.*", 42)``; a name without digits -> ``(name, None)``."""
+    """``"cam01.0042"`` -> ``("cam01.*", 42)``; a name without digits (or with more than
+    :data:`MAX_DIGITS` in a row, not a frame number) -> ``(name, None)``."""
     match = _LAST_DIGITS.search(name)
-    if match is None:
+    if match is None or len(match.group(1)) > MAX_DIGITS:
         return name, None
     return name[: match.start()] + "*" + name[match.end():], int(match.group(1))
 

@@ -36,6 +36,7 @@ import numpy as np
 from flex2anim.errors import InputError
 from flex2anim.keypoints.assemble import RawView
 from flex2anim.keypoints.clip import MAX_IMAGE_SIDE, finite_number
+from flex2anim.keypoints.frames import MAX_FRAME_NUMBER
 from flex2anim.keypoints.layouts import LAYOUTS
 from flex2anim.keypoints.tracker import select_person
 
@@ -71,9 +72,11 @@ def read_mediapipe_json(path: Path, data: Any, width: int | None = None, height:
         number = t
         if isinstance(frame, dict):
             number = frame.get("frame", frame.get("frame_index", t))
-            if isinstance(number, bool) or not isinstance(number, int):
-                raise InputError(f"frame {t}: frame number must be an integer", path)
+            if isinstance(number, bool) or not isinstance(number, int) or abs(number) > MAX_FRAME_NUMBER:
+                raise InputError(f"frame {t}: frame number must be an integer from 0 to {MAX_FRAME_NUMBER}", path)
             frame = frame.get("landmarks", frame.get("pose_landmarks"))
+        if frame is not None and not isinstance(frame, list):
+            raise InputError(f"frame {number}: landmarks must be a list", path)
         people = [] if not frame else (frame if isinstance(frame[0], list) else [frame])
         candidates.append([_landmarks(person, f"frame {number}", path) for person in people if person])
         numbers.append(number)
@@ -102,9 +105,9 @@ def _landmarks(person: Any, what: str, path: Path) -> np.ndarray:
         if not isinstance(mark, dict):
             raise InputError(f"{what} landmark {j}: expected an object with x, y", path)
         conf = mark.get("visibility", mark.get("presence", 1.0))
-        values = (mark.get("x"), mark.get("y"), conf)
-        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
-            raise InputError(f"{what} landmark {j}: x, y and visibility must be numbers", path)
+        values = [finite_number(v) for v in (mark.get("x"), mark.get("y"), conf)]
+        if any(v is None for v in values):
+            raise InputError(f"{what} landmark {j}: x, y and visibility must be finite numbers", path)
         out[j] = values
     return _checked(out, what, path)
 
@@ -196,7 +199,7 @@ def _wide_key(j: int, columns: set[str]) -> str | None:
 
 def _frame(value: str, what: str, path: Path) -> int:
     number = _float(value, what, path)
-    if not (np.isfinite(number) and number.is_integer() and abs(number) <= 1e9):
+    if not (np.isfinite(number) and number.is_integer() and abs(number) <= MAX_FRAME_NUMBER):
         raise InputError(f"{what}: {value!r} is not a frame number", path)
     return int(number)
 

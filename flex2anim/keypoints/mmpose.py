@@ -26,6 +26,7 @@ import numpy as np
 from flex2anim.errors import InputError
 from flex2anim.keypoints.assemble import RawView
 from flex2anim.keypoints.clip import finite_number
+from flex2anim.keypoints.frames import MAX_FRAME_NUMBER
 from flex2anim.keypoints.tracker import select_person
 
 
@@ -70,17 +71,18 @@ def read_mmpose(path: Path, data: Any) -> RawView:
 
 def _frames(data: Any, path: Path) -> list[tuple[int, list]]:
     if isinstance(data, dict) and "instance_info" in data:
-        data = data["instance_info"]
+        data = _list(data["instance_info"], "instance_info", path)
     if isinstance(data, dict):
-        return [(t, _list(frame, f"predictions[{t}]", path)) for t, frame in enumerate(data["predictions"])]
-    if data and "instances" in data[0]:
+        predictions = _list(data["predictions"], "predictions", path)
+        return [(t, _list(frame, f"predictions[{t}]", path)) for t, frame in enumerate(predictions)]
+    if data and isinstance(data[0], dict) and "instances" in data[0]:
         out = []
         for t, frame in enumerate(data):
             if not isinstance(frame, dict):
                 raise InputError(f"entry {t} must be an object with frame_id and instances", path)
             number = frame.get("frame_id", t)
-            if isinstance(number, bool) or not isinstance(number, int):
-                raise InputError(f"entry {t}: frame_id must be an integer", path)
+            if isinstance(number, bool) or not isinstance(number, int) or abs(number) > MAX_FRAME_NUMBER:
+                raise InputError(f"entry {t}: frame_id must be an integer from 0 to {MAX_FRAME_NUMBER}", path)
             out.append((number, _list(frame.get("instances"), f"entry {t} instances", path)))
         return out
     return [(0, data)]
