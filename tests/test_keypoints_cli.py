@@ -48,7 +48,7 @@ def test_convert_and_inspect(tmp_path, capsys):
     assert code == 0
     assert "layout: coco17" in stdout and "fps: 25" in stdout and "front: 640x480" in stdout
     code, stdout, _ = _run(["inspect", str(FIXTURES / "coco_results.json")], capsys)
-    assert code == 0 and "(estimated)" in stdout and "note: fps unknown" in stdout
+    assert code == 0 and "(estimated)" in stdout and "warning: fps unknown, assumed 30" in stdout
 
 
 def _write(path: Path, data) -> Path:

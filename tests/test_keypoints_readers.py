@@ -31,8 +31,9 @@ def test_pose2sim_trial_folder_loads_associated_cameras_with_calibration_size():
     assert clip.layout == "body25b"  # detected from where the neck lies, not assumed
     assert [v.name for v in clip.views] == ["cam01", "cam02", "cam03", "cam04"]
     assert all((v.width, v.height, v.size_estimated) == (1088, 1920, False) for v in clip.views)
-    assert clip.num_frames == 100 and clip.fps == 30.0  # demo Config.toml leaves frame_rate commented out
-    assert any("fps unknown" in note for note in clip.notes)
+    # the demo's Config.toml leaves frame_rate commented out: the rate comes from the trial's videos
+    assert clip.num_frames == 100 and clip.fps == 60.0 and not clip.warnings
+    assert f"fps 60 from the video {TRIAL.resolve() / 'videos' / 'cam01.mp4'} (no frame_rate in Config.toml)" in clip.notes
     # frame 10 of cam02 equals the file's only person
     expected = _openpose_people(TRIAL / "pose-associated" / "cam02_json" / "cam02.0010.json")[0]
     np.testing.assert_allclose(clip.views[1].keypoints[10], np.where(expected[:, 2:] > 0, expected, 0))
@@ -86,7 +87,10 @@ def test_missing_frame_files_are_missing_frames(tmp_path):
 @needs_demo
 def test_size_estimated_without_calibration(tmp_path):
     shutil.copytree(TRIAL / "pose-associated" / "cam02_json", tmp_path / "cam02_json")
-    clip = load_keypoints([tmp_path / "cam02_json"], fps=60)
+    clip = load_keypoints([tmp_path / "cam02_json"])
+    assert clip.fps == 30.0 and clip.warnings == (
+        "fps unknown, assumed 30: the motion plays at the wrong speed unless the videos ran at 30 fps (pass --fps)",
+    )
     view = clip.views[0]
     # the real size is 1088x1920 (portrait phone video); the guess is the closest common video size
     assert view.size_estimated and (view.width, view.height) == (1080, 1920)

@@ -83,7 +83,8 @@ def assemble_clip(
     unknown); an unknown image size is estimated (:func:`estimate_image_size`); off-screen
     keypoints (:func:`flex2anim.keypoints.clip.offscreen`) are marked missing; a view without
     any keypoint is dropped. Unknown fps defaults to :data:`DEFAULT_FPS`. Assumptions go to
-    ``clip.notes``, changes to the data to ``clip.warnings`` (one line each).
+    ``clip.notes``; changes to the data and the assumed fps (it sets the playback speed) to
+    ``clip.warnings`` (one line each).
     """
     if not raws:
         raise InputError("no keypoint views found", source or None)
@@ -97,7 +98,8 @@ def assemble_clip(
     notes: list[str] = []
     for raw in raws:
         notes.extend(raw.notes)
-    clip_fps = _resolve_fps(raws, fps, notes)
+    warnings: list[str] = []
+    clip_fps = _resolve_fps(raws, fps, notes, warnings)
     if view_names is not None:
         if len(view_names) != len(raws):
             raise InputError(f"{len(view_names)} view names given for {len(raws)} views", where)
@@ -135,7 +137,6 @@ def assemble_clip(
     if guessed:
         sizes = "; ".join(f"{w}x{h} for {', '.join(names)}" for (w, h), names in guessed.items())
         notes.append(f"image size unknown, guessed from the keypoints: {sizes} (if wrong, pass --width and --height)")
-    warnings: list[str] = []
     if offscreen_counts:
         total = sum(offscreen_counts.values())
         detail = ", ".join(f"{name} {count}" for name, count in offscreen_counts.items())
@@ -219,7 +220,7 @@ def _align_frames(raws: Sequence[RawView]) -> list[RawView]:
     return out
 
 
-def _resolve_fps(raws: Sequence[RawView], fps: float | None, notes: list[str]) -> float:
+def _resolve_fps(raws: Sequence[RawView], fps: float | None, notes: list[str], warnings: list[str]) -> float:
     if fps is not None:
         if not np.isfinite(fps) or fps <= 0:
             raise InputError(f"--fps must be positive, got {fps}", raws[0].path)
@@ -230,7 +231,10 @@ def _resolve_fps(raws: Sequence[RawView], fps: float | None, notes: list[str]) -
         raise InputError(f"views have different fps ({listing})", raws[0].path)
     if found:
         return float(found.pop())
-    notes.append(f"fps unknown, assumed {DEFAULT_FPS:g} (pass --fps)")
+    warnings.append(
+        f"fps unknown, assumed {DEFAULT_FPS:g}: the motion plays at the wrong speed unless the videos ran at "
+        f"{DEFAULT_FPS:g} fps (pass --fps)"
+    )
     return DEFAULT_FPS
 
 

@@ -14,7 +14,8 @@ association, ``pose-associated/camNN_json/``. Passing the trial folder loads
 ``pose-associated`` when present (else ``pose``); passing ``pose`` (or any folder of camera
 folders) loads every camera. The image size comes from a Pose2Sim calibration file
 (``size = [w, h]`` per camera, in a ``*calib*`` folder beside the trial, participant or
-session) and the fps from the nearest ``Config.toml`` with ``[project] frame_rate``.
+session) and the fps from the nearest ``Config.toml`` with ``[project] frame_rate``, else from
+the trial's videos (``videos/camNN.mp4``, :mod:`flex2anim.keypoints.video_rate`).
 """
 
 from __future__ import annotations
@@ -33,9 +34,12 @@ else:  # pragma: no cover
 from flex2anim.errors import InputError
 from flex2anim.keypoints.assemble import RawView
 from flex2anim.keypoints.coco import flat_triples
+from flex2anim.keypoints.clip import finite_number
 from flex2anim.keypoints.frames import frame_numbers, split_name
 from flex2anim.keypoints.project_json import load_json
 from flex2anim.keypoints.tracker import select_person
+from flex2anim.keypoints.video_rate import SUFFIXES as VIDEO_SUFFIXES
+from flex2anim.keypoints.video_rate import video_frame_rate
 
 #: How many folder levels above a camera folder are searched for Pose2Sim files.
 SEARCH_LEVELS = 4
@@ -167,10 +171,30 @@ def pose2sim_frame_rate(folder: Path, notes: list[str]) -> float | None:
         config = directory / "Config.toml"
         if not config.is_file():
             continue
-        rate = _read_toml(config).get("project", {}).get("frame_rate")
-        if isinstance(rate, (int, float)) and not isinstance(rate, bool) and rate > 0:
+        project = _read_toml(config).get("project", {})
+        rate = finite_number(project.get("frame_rate")) if isinstance(project, dict) else None
+        if rate is not None and rate > 0:
             notes.append(f"fps {rate:g} from {config}")
-            return float(rate)
+            return rate
+    return pose2sim_video_rate(folder, notes)
+
+
+def pose2sim_video_rate(folder: Path, notes: list[str]) -> float | None:
+    """The frame rate of the trial's video of this camera (``videos/cam01.mp4`` beside
+    ``pose/``), or of all its videos when they agree; None when there is none to read."""
+    number = split_name(camera_name(folder))[1]
+    for directory in _ancestors(folder)[1:]:
+        videos = directory / "videos"
+        if not videos.is_dir():
+            continue
+        rates = {f: video_frame_rate(f) for f in sorted(videos.iterdir()) if f.suffix.lower() in VIDEO_SUFFIXES}
+        rates = {f: rate for f, rate in rates.items() if rate}
+        same = [f for f in rates if number is not None and split_name(f.stem)[1] == number]
+        chosen = same[0] if same else next(iter(rates)) if len(set(rates.values())) == 1 else None
+        if chosen is not None:
+            rate = round(rates[chosen], 3)
+            notes.append(f"fps {rate:g} from the video {chosen} (no frame_rate in Config.toml)")
+            return rate
     return None
 
 
