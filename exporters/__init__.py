@@ -19,7 +19,8 @@ def write_motion(motion: Any, path: str | Path, **options: Any) -> None:
 
     ``.bvh``: :func:`exporters.bvh.write_bvh` (option ``units``); ``.glb``/``.gltf``:
     :func:`exporters.gltf.write_gltf` (``per_camera``, ``camera_poses``, ``focal``, ``image_sizes``);
-    ``.npz``/``.json``: :func:`exporters.npz.write_npz`/:func:`exporters.npz.write_json` (no options).
+    ``.npz``/``.json``: :func:`exporters.npz.write_npz`/:func:`exporters.npz.write_json`
+    (``image_sizes``, ``image_size_estimated``).
     """
     suffix = Path(path).suffix.lower()
     if suffix == ".bvh":

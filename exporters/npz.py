@@ -20,6 +20,9 @@ Keys (``T`` frames, ``P`` skeleton points, ``K`` views; see ``docs/formats.md``)
   ``rig`` ``(K,)`` ``"static"``/``"moving"`` as the refinement modelled each camera (``""`` when not
   refined); ``reprojection_px`` ``(K,)`` median reprojection error of the result in pixels (NaN when
   not refined).  Files without these keys (written before they existed) still read.
+* Optional (:data:`OPTIONAL_KEYS`, written by ``flex2anim run``): ``image_sizes`` ``(K, 2)`` each
+  view's image width and height in pixels, ``image_size_estimated`` ``(K,)`` True where that size
+  was guessed from the keypoints.
 
 Reading a file back gives a :class:`MotionFile`: the `Motion` (the trailing leaf points become end
 sites; camera root rotations are recovered from ``joints_camera`` and ``joints_world``) and the
@@ -48,6 +51,8 @@ MOTION_KEYS: tuple[str, ...] = (
 )
 #: Optional keys describing the cameras.
 CAMERA_KEYS: tuple[str, ...] = ("camera_rotations", "camera_positions", "focal", "rig", "reprojection_px")
+#: Keys written only when given (see the module docstring); readers ignore them.
+OPTIONAL_KEYS: tuple[str, ...] = ("image_sizes", "image_size_estimated")
 _JSON_DECIMALS = 6
 _NUM_H36M = len(H36M_POINTS)
 
@@ -227,17 +232,36 @@ def _camera_fields(arrays: Mapping[str, Any], views: int, path: str | Path) -> d
     return fields
 
 
-def write_npz(motion: Motion, path: str | Path) -> None:
-    """Write ``motion`` as a compressed ``.npz`` of :func:`motion_to_arrays` (atomically)."""
+def _file_arrays(
+    motion: Motion, image_sizes: Any | None, image_size_estimated: Any | None
+) -> dict[str, np.ndarray]:
     arrays = motion_to_arrays(motion)
+    if image_sizes is not None:
+        views = len(arrays["view_names"])
+        sizes = np.asarray(image_sizes, dtype=np.int64).reshape(-1, 2)
+        estimated = np.zeros(len(sizes), dtype=bool) if image_size_estimated is None else np.asarray(image_size_estimated, dtype=bool)
+        if sizes.shape != (views, 2) or estimated.shape != (views,):
+            raise ValueError(f"image_sizes must be ({views}, 2) and image_size_estimated ({views},)")
+        arrays.update(image_sizes=sizes, image_size_estimated=estimated)
+    return arrays
+
+
+def write_npz(
+    motion: Motion, path: str | Path, image_sizes: Any | None = None, image_size_estimated: Any | None = None
+) -> None:
+    """Write ``motion`` as a compressed ``.npz`` of :func:`motion_to_arrays` (atomically), with the
+    optional per-view ``image_sizes`` ``(K, 2)`` and ``image_size_estimated`` ``(K,)``."""
+    arrays = _file_arrays(motion, image_sizes, image_size_estimated)
     with atomic_write(path, "wb") as handle:
         np.savez_compressed(handle, **arrays)
 
 
-def write_json(motion: Motion, path: str | Path) -> None:
-    """Write ``motion`` as JSON: the arrays of :func:`motion_to_arrays` as nested lists (6 decimals)."""
+def write_json(
+    motion: Motion, path: str | Path, image_sizes: Any | None = None, image_size_estimated: Any | None = None
+) -> None:
+    """Write ``motion`` as JSON: the arrays of :func:`write_npz` as nested lists (6 decimals)."""
     document = {}
-    for key, value in motion_to_arrays(motion).items():
+    for key, value in _file_arrays(motion, image_sizes, image_size_estimated).items():
         document[key] = np.round(value.astype(np.float64), _JSON_DECIMALS).tolist() if value.dtype.kind == "f" else value.tolist()
     text = json.dumps(document, separators=(",", ":"))
     with atomic_write(path, "w") as handle:

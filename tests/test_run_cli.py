@@ -300,3 +300,16 @@ def test_an_unwritable_output_folder_is_refused_before_any_work_even_as_root(
     code, stdout, stderr = _run([str(clip), "-o", str(tmp_path / "new" / "walk.bvh")], capsys)
     _assert_refused(code, stdout, stderr, "cannot write to the folder")
     assert "Permission denied" in stderr and _files(tmp_path) == {"walk.json"}
+
+
+def test_image_sizes_are_stored_in_npz_and_json_outputs(tmp_path: Path, standin: None, capsys: pytest.CaptureFixture) -> None:
+    data = _clip_json(10)
+    data["views"][1]["size_estimated"] = True
+    clip = _write(tmp_path / "walk.json", data)
+    code, _, stderr = _run([str(clip), "-o", str(tmp_path / "walk.npz"), "-o", str(tmp_path / "motion.json")], capsys)
+    assert code == 0, stderr
+    arrays = np.load(tmp_path / "walk.npz")
+    assert arrays["image_sizes"].tolist() == [[WIDTH, HEIGHT]] * 2
+    assert arrays["image_size_estimated"].tolist() == [False, True]
+    document = json.loads((tmp_path / "motion.json").read_text())
+    assert document["image_sizes"] == [[WIDTH, HEIGHT]] * 2 and document["image_size_estimated"] == [False, True]

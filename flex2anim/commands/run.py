@@ -227,7 +227,8 @@ def write_outputs(
             write_motion(motion, target, per_camera=per_camera, camera_poses=camera_poses(motion), focal=motion.cameras.focal,
                          image_sizes=[(view.width, view.height) for view in clip.views])
         elif fmt in ("npz", "json"):
-            write_motion(motion, target)
+            write_motion(motion, target, image_sizes=[(view.width, view.height) for view in clip.views],
+                         image_size_estimated=[view.size_estimated for view in clip.views])
         elif fmt == "png":
             from flex2anim.preview import render_contact_sheet
 
