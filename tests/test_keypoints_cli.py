@@ -121,3 +121,11 @@ def test_written_example_values_survive_conversion(tmp_path, capsys):
     assert code == 0
     data = json.loads(out.read_text())
     np.testing.assert_allclose(np.array(data["views"][1]["keypoints"]), np.array(_clip(views=2)["views"][1]["keypoints"]))
+
+
+def test_convert_never_overwrites_its_input(tmp_path, capsys):
+    clip = _write(tmp_path / "clip.json", _clip())
+    before = clip.read_bytes()
+    code, stdout, stderr = _run(["convert", str(clip), "-o", str(tmp_path / "sub" / ".." / "clip.json")], capsys)
+    assert code == 2 and "it would be overwritten" in stderr and len(stderr.strip().splitlines()) == 1
+    assert clip.read_bytes() == before and not (tmp_path / "sub").exists()
