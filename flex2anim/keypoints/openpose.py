@@ -3,7 +3,7 @@
 A camera folder holds one file per frame, ``{"version": 1.3, "people": [{"person_id": [-1],
 "pose_keypoints_2d": [x, y, c, ...], "face_keypoints_2d": [...], ...}]}`` (OpenPose 1.2 to 1.7;
 before 1.2 the key was ``pose_keypoints``); only the body keypoints are read, confidences are
-clipped to ``[0, 1]`` (real BODY_25 files reach about 1.04). The frame number is the last group
+clipped to ``[0, 1]`` (OpenPose scores can slightly exceed 1). The frame number is the last group
 of digits in the file name (``cam01.0042.json``, ``video_000000000042_keypoints.json``); frames
 without a file are missing; a folder holding several videos' frames needs ``sequence``
 (:mod:`flex2anim.keypoints.frames`). One frame file is a one-frame clip. Several people in a
