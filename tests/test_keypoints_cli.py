@@ -48,7 +48,7 @@ def test_convert_and_inspect(tmp_path, capsys):
     assert code == 0
     assert "layout: coco17" in stdout and "fps: 25" in stdout and "front: 640x480" in stdout
     code, stdout, _ = _run(["inspect", str(FIXTURES / "coco_results.json")], capsys)
-    assert code == 0 and "(estimated)" in stdout and "note: fps unknown" in stdout
+    assert code == 0 and "(estimated)" in stdout and "warning: fps unknown, assumed 30" in stdout
 
 
 def _write(path: Path, data) -> Path:
@@ -61,8 +61,8 @@ def _bad_inputs(tmp: Path) -> dict[str, tuple[list[str], str, str]]:
     nine = _clip(views=9)
     uneven = _clip(views=2)
     uneven["views"][1]["keypoints"].pop()
-    far = _clip()
-    far["views"][0]["keypoints"][1][4] = [2000.0, 100.0, 0.8]
+    far = _clip()  # every keypoint of view 0 beyond the right border: not a few off-screen points
+    far["views"][0]["keypoints"] = [[[2000.0 + j, 100.0, 0.8] for j in range(17)] for _ in far["views"][0]["keypoints"]]
     missing = _clip()
     for view in missing["views"]:
         view["keypoints"] = [[None] * 17 for _ in range(3)]
@@ -76,7 +76,7 @@ def _bad_inputs(tmp: Path) -> dict[str, tuple[list[str], str, str]]:
         "unknown layout": ([str(_write(tmp / "layout.json", _clip(layout="coco99")))], "layout.json", "unknown layout"),
         "unknown --layout": ([str(openpose), "--layout", "nope"], "cam01_json", "unknown layout"),
         "joint count": ([str(_write(tmp / "joints.json", _clip(layout="coco18")))], "joints.json", "joints"),
-        "joint count --layout": ([str(openpose), "--layout", "coco17"], "cam01_json", "layout coco17 has 17"),
+        "joint count --layout": ([str(openpose), "--layout", "coco18"], "cam01_json", "--layout says coco18"),
         "nan": ([str(_write(tmp / "nan.json", json.dumps(_clip()).replace("100.0", "NaN", 1)))], "nan.json", "NaN"),
         "inf": ([str(_write(tmp / "inf.json", json.dumps(_clip()).replace("101.0", "Infinity", 1)))], "inf.json", "infinite"),
         "no frames": ([str(_write(tmp / "zero.json", _clip(frames=0)))], "zero.json", "no frames"),
@@ -84,7 +84,7 @@ def _bad_inputs(tmp: Path) -> dict[str, tuple[list[str], str, str]]:
         "frame counts": ([str(_write(tmp / "uneven.json", uneven))], "uneven.json", "frames"),
         "fps differ": ([str(_write(tmp / "fps30.json", _clip())), str(tmp / "fps60.json")], "fps30.json", "different fps"),
         "nine views": ([str(_write(tmp / "nine.json", nine))], "nine.json", "at most 8"),
-        "far outside": ([str(_write(tmp / "far.json", far))], "far.json", "outside"),
+        "far outside": ([str(_write(tmp / "far.json", far))], "far.json", "100 % of the keypoints lie outside"),
         "empty folder": ([str(tmp / "empty_dir")], "empty_dir", "empty folder"),
         "no such path": ([str(tmp / "nothing_here.json")], "nothing_here.json", "no such file"),
         "mediapipe without size": ([str(FIXTURES / "mediapipe_pose.csv")], "mediapipe_pose.csv", "--width"),
@@ -121,3 +121,11 @@ def test_written_example_values_survive_conversion(tmp_path, capsys):
     assert code == 0
     data = json.loads(out.read_text())
     np.testing.assert_allclose(np.array(data["views"][1]["keypoints"]), np.array(_clip(views=2)["views"][1]["keypoints"]))
+
+
+def test_convert_never_overwrites_its_input(tmp_path, capsys):
+    clip = _write(tmp_path / "clip.json", _clip())
+    before = clip.read_bytes()
+    code, stdout, stderr = _run(["convert", str(clip), "-o", str(tmp_path / "sub" / ".." / "clip.json")], capsys)
+    assert code == 2 and "it would be overwritten" in stderr and len(stderr.strip().splitlines()) == 1
+    assert clip.read_bytes() == before and not (tmp_path / "sub").exists()
