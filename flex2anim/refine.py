@@ -45,9 +45,6 @@ from flex2anim.skeleton import (
 )
 
 RIGS = ("auto", "static", "moving")
-#: A view whose implied camera wanders more than this relative to the reference view is moving (``auto``).
-AUTO_MAX_ROTATION_DEG = 6.0
-AUTO_MAX_CENTRE_FRACTION = 0.10
 
 
 @dataclass(frozen=True)
@@ -56,7 +53,10 @@ class RefineOptions:
 
     Attributes:
         rig: ``"auto"``, ``"static"`` or ``"moving"``, one for all views or one per view.
-        iterations: optimisation steps of the joint stage (the camera-only warm-up adds a quarter).
+        iterations: optimisation steps of the body fit (the root-only warm-up adds a quarter).
+        calibration_iterations: optimisation steps of the calibration stage (cameras, focal lengths,
+            bones and free joints).
+        calibration_frames: static rigs are calibrated on at most this many frames spread over the clip.
         time_budget: stop early after this many seconds (``None``: no limit).
         focal_fixed: focal lengths are held at their initial value (the user gave them).
         focal_prior_sigma: spread of the focal prior, in log units.
@@ -70,6 +70,7 @@ class RefineOptions:
         camera_acceleration_sigma: moving cameras' centre acceleration spread, metres / s^2 (rotation:
             the same number in radians / s^2).
         contact_sigma: foot speed spread in contact, metres / s.
+        point_sigma: spread of the fitted body's joints around the calibration stage's, metres.
         bad_view_ratio: a view whose median residual is this many times the other views' is flagged.
         chunk_frames: longest window optimised at once; longer clips go in overlapping windows.
         overlap_frames: frames shared by neighbouring windows (blended).
@@ -78,6 +79,8 @@ class RefineOptions:
 
     rig: str | tuple[str, ...] = "auto"
     iterations: int = 200
+    calibration_iterations: int = 600
+    calibration_frames: int = 240
     time_budget: float | None = None
     focal_fixed: bool = False
     focal_prior_sigma: float = 0.3
@@ -90,6 +93,7 @@ class RefineOptions:
     acceleration_sigma: float = 30.0
     camera_acceleration_sigma: float = 3.0
     contact_sigma: float = 0.1
+    point_sigma: float = 0.01
     bad_view_ratio: float = 3.0
     chunk_frames: int = 1500
     overlap_frames: int = 60
@@ -100,7 +104,7 @@ class RefineOptions:
         bad = [r for r in rigs if r not in RIGS]
         if bad or not rigs:
             raise InputError(f"rig must be one of {', '.join(RIGS)} (one, or one per view), got {self.rig!r}")
-        if self.iterations < 0:
+        if self.iterations < 0 or self.calibration_iterations < 0:
             raise InputError(f"refinement iterations must not be negative, got {self.iterations}")
         if self.time_budget is not None and not self.time_budget > 0:
             raise InputError(f"refinement time budget must be positive, got {self.time_budget}")
@@ -240,11 +244,6 @@ def chordal_mean(rotations: np.ndarray, weights: np.ndarray | None = None, axis:
     return u @ vt
 
 
-def _angles_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    cos = (np.trace(np.swapaxes(a, -1, -2) @ b, axis1=-2, axis2=-1) - 1.0) / 2.0
-    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
-
-
 # ----------------------------------------------------------------------------------------------
 # Initialisation.
 
@@ -255,37 +254,6 @@ def implied_cameras(answer: NetworkAnswer, reference: int) -> tuple[np.ndarray, 
     ref_rot = answer.root_rotations[reference][None].astype(np.float64)
     ref_pos = answer.root_positions[reference][None].astype(np.float64)
     return root_tracks_to_cameras(ref_rot, ref_pos, answer.root_rotations.astype(np.float64), answer.root_positions.astype(np.float64))
-
-
-def decide_rigs(answer: NetworkAnswer, reference: int, rigs: Sequence[str]) -> tuple[tuple[str, ...], tuple[str, ...]]:
-    """Resolve ``"auto"`` per view from how much the implied camera wanders relative to the reference.
-
-    A view is static when the median angle of its implied camera rotation from their mean is below
-    :data:`AUTO_MAX_ROTATION_DEG` and the median distance of its implied centre from their median is
-    below :data:`AUTO_MAX_CENTRE_FRACTION` of its distance to the person.  The reference view is static.
-
-    Returns:
-        ``(rigs, notes)``: the decision per view and one line per ``auto`` view saying why.
-    """
-    rotations, centres = implied_cameras(answer, reference)
-    out, notes = [], []
-    for k, rig in enumerate(rigs):
-        good = answer.reliable[k] & answer.reliable[reference]
-        if rig != "auto":
-            out.append(rig)
-            continue
-        if k == reference or good.sum() < 2:
-            out.append("static")
-            continue
-        mean = chordal_mean(rotations[k, good])
-        spread = float(np.median(_angles_deg(rotations[k, good], mean[None])))
-        distance = float(np.median(np.linalg.norm(answer.root_positions[k, good], axis=-1)))
-        wander = float(np.median(np.linalg.norm(centres[k, good] - np.median(centres[k, good], axis=0), axis=-1)))
-        moving = spread > AUTO_MAX_ROTATION_DEG or wander > AUTO_MAX_CENTRE_FRACTION * max(distance, 1e-6)
-        out.append("moving" if moving else "static")
-        notes.append(f"view {k}: {'moving' if moving else 'static'} (implied camera wanders {spread:.1f} deg, "
-                     f"{100.0 * wander / max(distance, 1e-6):.0f} % of its distance)")
-    return tuple(out), tuple(notes)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -312,6 +280,7 @@ class _Problem:
     moving: torch.Tensor  # (K,) bool
     focal0: torch.Tensor  # (K,)
     fps: float
+    points: torch.Tensor | None = None  # (T, N, 3) input joints from the calibration stage, world
 
 
 class _Parameters(torch.nn.Module):
@@ -396,6 +365,12 @@ def _objective(params: _Parameters, problem: _Problem, options: RefineOptions, r
         speed2 = ((feet[1:] - feet[:-1]) ** 2).sum(-1) * rate2
         contact = torch.minimum(problem.contacts[1:], problem.contacts[:-1])
         prior = prior + (contact * speed2).sum() / options.contact_sigma**2
+    if problem.points is not None:
+        # Stay near the calibration stage's joints (a triangulation through the estimated cameras),
+        # weighted by how well each was seen.
+        seen = problem.weight.sum(0) / problem.weight.shape[0]
+        near = ((state["world"][:, list(INPUT_INDICES)] - problem.points) ** 2).sum(-1)
+        prior = prior + (seen * near).sum() / options.point_sigma**2
     # The gauge: the world root on average where it started.
     gauge = (params.root_rot.mean(0) ** 2).sum() + (params.root_pos.mean(0) ** 2).sum()
     return (data + prior) / frames + 1e3 * gauge
@@ -451,12 +426,13 @@ class _PointParameters(torch.nn.Module):
         self.log_focal = zeros(views)
 
 
-def _calibrated(problem: _Problem, options: RefineOptions, deadline: float | None) -> _Problem:
+def _calibrated(problem: _Problem, options: RefineOptions, deadline: float | None, free_cameras: bool = True) -> _Problem:
     """The cameras and focal lengths estimated with the person as the calibration object.
 
     The body is relaxed to free 3D input joints per frame (near the network's body, rigid bones
     of one symmetric length each, smooth in time), which makes the cameras' problem well conditioned;
-    the cameras, focal lengths and bone lengths found replace the problem's initial ones.
+    the cameras, focal lengths and bone lengths found replace the problem's initial ones.  With
+    ``free_cameras=False`` only the joints move (the cameras were calibrated before).
     """
     with torch.no_grad():
         body = body_points(problem.local0, problem.bones0)
@@ -491,9 +467,12 @@ def _calibrated(problem: _Problem, options: RefineOptions, deadline: float | Non
             prior = prior + ((_second_difference(cam_rot[moving], 1) * rate2) ** 2).sum() / 2.0 / options.camera_acceleration_sigma**2
         return (data + prior) / frames
 
-    names = ["points", "bones", "cam_rot", "cam_pos"] + ([] if options.focal_fixed else ["log_focal"])
+    names = ["points"]
+    if free_cameras:
+        names += ["bones", "cam_rot", "cam_pos"] + ([] if options.focal_fixed else ["log_focal"])
     begin, end = options.robust_start, options.robust_end
-    _adam(params, names, options.iterations, lambda f: loss_at(begin * (end / begin) ** f), options.learning_rate, deadline)
+    _adam(params, names, options.calibration_iterations, lambda f: loss_at(begin * (end / begin) ** f),
+          options.learning_rate, deadline)
     with torch.no_grad():
         cam_rot = problem.cam_rot0 @ rotvec_to_matrix(torch.where(still, params.cam_rot.mean(1, keepdim=True), params.cam_rot))
         cam_pos = problem.cam_pos0 + torch.where(still, params.cam_pos.mean(1, keepdim=True), params.cam_pos)
@@ -504,7 +483,7 @@ def _calibrated(problem: _Problem, options: RefineOptions, deadline: float | Non
         bones = problem.bones0 * torch.exp(params.bones - params.bones.mean())
         local = _swing_to_points(problem.local0, bones, root_rot, root_pos, points)
     return replace(problem, cam_rot0=cam_rot, cam_pos0=cam_pos, focal0=focal, bones0=bones, root_rot0=root_rot,
-                   root_pos0=root_pos, local0=local, global0=torch.as_tensor(root_frame_rotations(local.double().cpu().numpy()),
+                   root_pos0=root_pos, points=points, local0=local, global0=torch.as_tensor(root_frame_rotations(local.double().cpu().numpy()),
                                                                              dtype=local.dtype, device=local.device))
 
 
@@ -663,42 +642,51 @@ def refine(
     uv = np.nan_to_num(keypoints[..., :2])
     confidence = np.clip(np.nan_to_num(keypoints[..., 2]), 0.0, 1.0)
     focal = np.broadcast_to(np.asarray(focal, dtype=np.float64), (views,)).copy()
-    rigs, notes = decide_rigs(answer, reference, options.rigs_for(views))
-    moving = np.array([r == "moving" for r in rigs])
+    requested = options.rigs_for(views)
     raw_px = _raw_reprojection(answer, uv, confidence, pixel_scale, focal)
+    notes: tuple[str, ...] = ()
 
-    # Initial cameras in the reference camera's frame: static views averaged over their reliable frames.
-    rot_t, pos_t = implied_cameras(answer, reference)
+    # Initial cameras in the reference camera's frame: each view's network answer aligned with the
+    # reference view's over the frames both trust (one rigid fit over all their joints).
     good = answer.reliable & answer.reliable[reference][None]
-    cam_rot = rot_t.copy()
-    cam_pos = pos_t.copy()
     per_view = _network_points(answer)
-    for k in np.flatnonzero(~moving):
+    cam_rot = np.empty((views, frames, 3, 3))
+    cam_pos = np.empty((views, frames, 3))
+    for k in range(views):
         use = good[k] if good[k].sum() >= 1 else np.ones(frames, dtype=bool)
         weight = (confidence[k] * confidence[reference])[use]
         cam_rot[k], cam_pos[k] = _rigid_fit(per_view[k, use], per_view[reference, use], weight)
     view_weight = np.ones(views)
     flagged: list[int] = []
+    moving = np.array([r == "moving" for r in requested])
     with torch.enable_grad():
-        # Static cameras, focal lengths and bones first on a subsample that fits one window.
-        stride = max(1, -(-frames // options.chunk_frames))
-        if stride > 1:
-            sub = slice(0, frames, stride)
-            sub_answer = _slice_answer(answer, sub)
-            result = _solve_window(sub_answer, uv[:, sub], confidence[:, sub], pixel_scale, cam_rot[:, sub], cam_pos[:, sub],
-                                   focal, moving, fps / stride, options, deadline, device, view_weight)
-            cam_rot[~moving] = result["cam_rot"][~moving, :1]
-            cam_pos[~moving] = result["cam_pos"][~moving, :1]
-            focal = result["focal"]
-            answer = replace(answer, bone_lengths=result["bones"])
+        # Every view not declared moving is first calibrated as static, on frames spread over the clip.
+        stride = max(1, -(-frames // options.calibration_frames))
+        sub = slice(0, frames, stride)
+        sub_answer = _slice_answer(answer, sub)
+        weights = confidence[:, sub]
+        root_rot0, root_pos0 = _initial_world(sub_answer, cam_rot[:, sub], cam_pos[:, sub], weights.mean(-1) * sub_answer.reliable)
+        problem = _problem(uv[:, sub], weights, pixel_scale, sub_answer, root_rot0, root_pos0, cam_rot[:, :1],
+                           cam_pos[:, :1], focal, np.zeros(views, dtype=bool), fps / stride, device)
+        problem = _calibrated(problem, options, deadline)
+        cam_rot[:] = problem.cam_rot0.double().cpu().numpy()
+        cam_pos[:] = problem.cam_pos0.double().cpu().numpy()
+        focal = problem.focal0.double().cpu().numpy()
+        answer = replace(answer, bone_lengths=problem.bones0.double().cpu().numpy())
+        decided, why = _moving_views(_point_residuals(problem), weights, pixel_scale, requested, options)
+        moving |= decided
+        notes += why
+        rigs = tuple("moving" if m else "static" for m in moving)
+        fixed = not moving.any()
         windows = _windows(frames, options.chunk_frames, options.overlap_frames)
         out = {key: None for key in ("local", "root_rot_cam", "root_pos_cam", "cam_rot", "cam_pos")}
         bones = answer.bone_lengths.astype(np.float64)
         for window in windows:
             part = slice(window[0], window[1])
+            reuse = problem if fixed and stride == 1 and len(windows) == 1 else None
             result = _solve_window(_slice_answer(answer, part), uv[:, part], confidence[:, part], pixel_scale,
                                    cam_rot[:, part], cam_pos[:, part], focal, moving, fps, options, deadline, device,
-                                   view_weight, fixed=stride > 1)
+                                   view_weight, fixed=fixed, calibrated=reuse, free_bones=len(windows) == 1)
             if len(windows) == 1 and not flagged:
                 squared = result["squared"]
                 medians = _medians_px(squared, confidence, pixel_scale)
@@ -711,7 +699,7 @@ def refine(
                                   "down-weighted (wrong person or not in sync?)",)
                     result = _solve_window(_slice_answer(answer, part), uv[:, part], confidence[:, part], pixel_scale,
                                            cam_rot[:, part], cam_pos[:, part], focal, moving, fps, options, deadline,
-                                           device, view_weight)
+                                           device, view_weight, fixed=fixed, free_bones=len(windows) == 1)
             _blend(out, result, window, frames, views)
             if len(windows) == 1:
                 focal, bones = result["focal"], result["bones"]
@@ -735,6 +723,48 @@ def refine(
         out["local"].astype(np.float32), bones.astype(np.float32), root_cam_rot, root_cam_pos, out["cam_rot"],
         out["cam_pos"], focal, rigs, refined_px, raw_px, tuple(flagged), True, seconds, notes,
     )
+
+
+def _point_residuals(problem: _Problem) -> np.ndarray:
+    """``(K, T, N)`` squared reprojection errors (image units) of the calibration stage's joints."""
+    with torch.no_grad():
+        uv = project(world_to_camera(problem.points[None], problem.cam_rot0, problem.cam_pos0), problem.focal0[:, None])
+        return ((uv - problem.uv) ** 2).sum(-1).double().cpu().numpy()
+
+
+#: ``auto``: a view is moving when a static camera leaves, over a fifth of the clip, a residual this many
+#: times the expected noise and the other views' residual.
+AUTO_RESIDUAL_RATIO = 2.5
+
+
+def _moving_views(squared: np.ndarray, confidence: np.ndarray, pixel_scale: np.ndarray, rigs: Sequence[str],
+                  options: RefineOptions) -> tuple[np.ndarray, tuple[str, ...]]:
+    """Decide the ``auto`` views from a static calibration's ``(K, T, N)`` squared residuals: a view
+    is moving when the 80th percentile over frames of its per-frame median residual exceeds
+    :data:`AUTO_RESIDUAL_RATIO` times both the expected noise and the median of the other views'.
+
+    Returns:
+        ``((K,) bool moving, one note per auto view)``.
+    """
+    views = len(rigs)
+    per_frame = np.full(squared.shape[:2], np.nan)
+    for k in range(views):
+        for t in range(squared.shape[1]):
+            seen = confidence[k, t] > 0
+            if seen.any():
+                per_frame[k, t] = np.sqrt(np.median(squared[k, t][seen])) * pixel_scale[k]
+    level = np.array([np.nanpercentile(row, 80) if np.isfinite(row).any() else np.nan for row in per_frame])
+    moving = np.zeros(views, dtype=bool)
+    notes = []
+    for k, rig in enumerate(rigs):
+        if rig != "auto":
+            continue
+        others = np.nanmedian(np.delete(level, k)) if views > 1 else np.nan
+        floor = AUTO_RESIDUAL_RATIO * max(options.noise_px * pixel_scale[k], others if np.isfinite(others) else 0.0)
+        moving[k] = bool(np.isfinite(level[k]) and level[k] > floor)
+        notes.append(f"view {k}: {'moving' if moving[k] else 'static'} (a static camera fits it to {level[k]:.0f} px "
+                     f"in 80 % of the frames; the others to {others:.0f} px)")
+    return moving, tuple(notes)
 
 
 def _network_points(answer: NetworkAnswer) -> np.ndarray:
@@ -824,9 +854,13 @@ def _solve_window(
     answer: NetworkAnswer, uv: np.ndarray, confidence: np.ndarray, pixel_scale: np.ndarray, cam_rot: np.ndarray,
     cam_pos: np.ndarray, focal: np.ndarray, moving: np.ndarray, fps: float, options: RefineOptions,
     deadline: float | None, device: torch.device, view_weight: np.ndarray, fixed: bool = False,
+    calibrated: _Problem | None = None, free_bones: bool = True,
 ) -> dict[str, np.ndarray]:
-    """Optimise one window; ``fixed``: static cameras, focal lengths and bones held (estimated before)."""
+    """Optimise one window; ``fixed``: static cameras, focal lengths and bones held (estimated before);
+    ``calibrated``: the window's problem as the calibration stage left it (skips that stage)."""
     frames = uv.shape[1]
+    if calibrated is not None:
+        return _fit_body(calibrated, options, deadline, moving, free_bones)
     # Static views: one pose; the tensors keep a frame axis of 1.
     static_all = not moving.any()
     if static_all:
@@ -838,10 +872,17 @@ def _solve_window(
                                           np.broadcast_to(cam_pos0, (len(moving), frames, 3)),
                                           weights.mean(-1) * answer.reliable)
     problem = _problem(uv, weights, pixel_scale, answer, root_rot0, root_pos0, cam_rot0, cam_pos0, focal, moving, fps, device)
-    if not fixed:
-        problem = _calibrated(problem, options, deadline)
-    # The cameras and focal lengths come from the calibration stage (or an earlier pass): the body is fitted through them.
-    params = _optimise(problem, options, deadline, free_cameras=False, free_focal=False, free_bones=not fixed)
+    problem = _calibrated(problem, options, deadline, free_cameras=not fixed)
+    return _fit_body(problem, options, deadline, moving, free_bones)
+
+
+def _fit_body(problem: _Problem, options: RefineOptions, deadline: float | None, moving: np.ndarray,
+              free_bones: bool) -> dict[str, np.ndarray]:
+    """The body fitted through the calibrated cameras (bones too when ``free_bones``: one window per
+    clip); the window's results as numpy arrays."""
+    frames = problem.uv.shape[1]
+    # The cameras and focal lengths come from the calibration stage (or an earlier pass).
+    params = _optimise(problem, options, deadline, free_cameras=False, free_focal=False, free_bones=free_bones)
     with torch.no_grad():
         state = _state(params, problem)
         squared = _reprojection(state, problem).double().cpu().numpy()
