@@ -161,6 +161,8 @@ def _swap_side(name: str) -> str:
     for a, b in (("Left", "Right"), ("_L", "_R"), (".L", ".R"), ("LHip", "RHip"), ("LThumb", "RThumb")):
         if a in name:
             return name.replace(a, b)
+    if re.match(r"l[A-Z]", name):  # Daz/Poser: lThigh, lShldr
+        return "r" + name[1:]
     raise ValueError(f"no side token in {name!r}")
 
 
@@ -202,6 +204,19 @@ PRESETS: dict[str, RetargetPreset] = {
             "LeftHand": "LeftHand",
         }),
         end_sites=_sided({"HeadTop": "Head_End", "LeftToeEnd": "LeftToeBase_End", "LeftHandEnd": "LeftHandIndex1"}),
+    ),
+    # cgspeed's "Daz-friendly" CMU conversion (Daz/Poser names, T-pose rest facing +Z, Y up).
+    # lButtock/rButtock (hip to thigh), lCollar/rCollar's rest and the fingers' first joints
+    # carry no rotation in the data; the foot's End Site is the ball of the foot; the head has
+    # no End Site (only the eyes), so HeadTop and the toe ends are virtual.
+    "cmu_daz": RetargetPreset(
+        name="cmu_daz",
+        joints=_sided({
+            "Hips": "hip", "Spine": "abdomen", "Spine1": "chest", "Neck": "neck", "Head": "head",
+            "LeftUpLeg": "lThigh", "LeftLeg": "lShin", "LeftFoot": "lFoot", "LeftToeBase": "lFoot_End",
+            "LeftShoulder": "lCollar", "LeftArm": "lShldr", "LeftForeArm": "lForeArm", "LeftHand": "lHand",
+        }),
+        end_sites=_sided({"LeftHandEnd": "lMid1"}),
     ),
     "mixamo": RetargetPreset(
         name="mixamo",
