@@ -205,10 +205,10 @@ PRESETS: dict[str, RetargetPreset] = {
         }),
         end_sites=_sided({"HeadTop": "Head_End", "LeftToeEnd": "LeftToeBase_End", "LeftHandEnd": "LeftHandIndex1"}),
     ),
-    # cgspeed's "Daz-friendly" CMU conversion (Daz/Poser names, T-pose rest facing +Z, Y up).
-    # lButtock/rButtock (hip to thigh), lCollar/rCollar's rest and the fingers' first joints
-    # carry no rotation in the data; the foot's End Site is the ball of the foot; the head has
-    # no End Site (only the eyes), so HeadTop and the toe ends are virtual.
+    # cgspeed's "Daz-friendly" CMU conversion (Daz/Poser names, rest pose a T-pose facing +Z,
+    # Y up).  lButtock/rButtock (hip to thigh), the collars and the fingers' first joints carry
+    # no rotation in the data; the foot's End Site is the ball of the foot; the head has no
+    # End Site (only eye joints), so HeadTop and the toe ends are virtual.
     "cmu_daz": RetargetPreset(
         name="cmu_daz",
         joints=_sided({
@@ -246,7 +246,7 @@ _ROLES: dict[str, str] = {
     "thigh": "thigh", "upleg": "thigh", "upperleg": "thigh", "femur": "thigh", "leg": "shin",
     "shin": "shin", "calf": "shin", "lowerleg": "shin", "knee": "shin", "tibia": "shin",
     "foot": "foot", "ankle": "foot", "toe": "toe", "toes": "toe", "toebase": "toe", "ball": "toe",
-    "collar": "clavicle", "clavicle": "clavicle", "shoulder": "shoulder",
+    "collar": "clavicle", "clavicle": "clavicle", "shoulder": "shoulder", "shldr": "shoulder",
     "upperarm": "upperarm", "arm": "upperarm", "humerus": "upperarm",
     "forearm": "forearm", "lowerarm": "forearm", "elbow": "forearm",
     "hand": "hand", "wrist": "hand",

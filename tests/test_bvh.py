@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from exporters.bvh import UNIT_SCALES, read_bvh, unwrap_euler, write_bvh
+from exporters.bvh import UNIT_SCALES, BvhData, read_bvh, unwrap_euler, write_bvh
 from flex2anim.errors import InputError
 from flex2anim.motion import Motion
 from flex2anim.rotations import euler_to_matrix, euler_to_quat, matrix_to_euler
@@ -19,10 +19,15 @@ from flex2anim.skeleton import Skeleton
 FIXTURES = Path(__file__).parent / "fixtures" / "bvh"
 SHARED = Path(os.environ.get("FLEX2ANIM_SHARED", Path(__file__).resolve().parents[1].parent / "shared"))
 MOCAP = SHARED / "data" / "mocap"
+CMU_DAZ = SHARED / "data" / "cmu_daz"
 
 
 def shared_clips() -> list[Path]:
     return sorted(MOCAP.glob("*/*.bvh.gz")) if MOCAP.is_dir() else []
+
+
+def cmu_daz_clips() -> list[Path]:
+    return sorted(CMU_DAZ.rglob("*.bvh.gz")) if CMU_DAZ.is_dir() else []
 
 
 def sample_clips() -> list[Path]:
@@ -34,6 +39,7 @@ def sample_clips() -> list[Path]:
 
 
 needs_shared = pytest.mark.skipif(not shared_clips(), reason="shared mocap data not found")
+needs_cmu_daz = pytest.mark.skipif(not cmu_daz_clips(), reason="shared cmu_daz data not found")
 
 
 # ------------------------------------------------------------------------------------- reading
@@ -185,6 +191,31 @@ def test_every_shared_clip_loads() -> None:
     for clip in clips:
         bvh = read_bvh(clip)
         assert bvh.units == ("cm" if clip.parent.name == "bandai" else "m"), clip
+
+
+def _check_cmu_daz(bvh: BvhData) -> None:
+    """cgspeed's Daz skeleton: 43 joints, centimetres (detected), 120 fps headers."""
+    assert bvh.units == "cm", bvh.path
+    assert bvh.num_joints == 43 and bvh.joint_names[:3] == ("hip", "abdomen", "chest"), bvh.path
+    assert bvh.fps == pytest.approx(120.0, rel=1e-4)
+    assert np.all(np.isfinite(bvh.global_positions()))
+
+
+@needs_cmu_daz
+def test_sample_of_cmu_daz_clips_reads_in_centimetres() -> None:
+    clips = cmu_daz_clips()[::20]
+    assert {c.parent.name for c in clips} >= {"cmu_daz", "salsa"}
+    for clip in clips:
+        _check_cmu_daz(read_bvh(clip))
+
+
+@needs_cmu_daz
+@pytest.mark.slow
+def test_every_cmu_daz_clip_reads_in_centimetres() -> None:
+    clips = cmu_daz_clips()
+    assert len(clips) >= 124
+    for clip in clips:
+        _check_cmu_daz(read_bvh(clip))
 
 
 # ------------------------------------------------------------------------------------- writing

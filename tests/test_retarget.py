@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import gzip
+import hashlib
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +13,17 @@ import pytest
 
 from exporters.bvh import read_bvh, write_bvh
 from flex2anim.errors import InputError
-from flex2anim.mocap import find_mocap_files, load_mocap_motion, retarget_bvh, source_mapped_positions, source_skeleton
+from flex2anim import mocap
+from flex2anim.mocap import (
+    FRAME_RATE_OVERRIDES,
+    bvh_sha256,
+    clip_frame_rate,
+    find_mocap_files,
+    load_mocap_motion,
+    retarget_bvh,
+    source_mapped_positions,
+    source_skeleton,
+)
 from flex2anim.motion import Motion
 from flex2anim.retarget import (
     PRESETS,
@@ -30,7 +43,9 @@ from flex2anim.skeleton import END_SITE_NAMES, JOINT_NAMES, NUM_JOINTS, POINT_NA
 FIXTURES = Path(__file__).parent / "fixtures" / "bvh"
 SHARED = Path(os.environ.get("FLEX2ANIM_SHARED", Path(__file__).resolve().parents[1].parent / "shared"))
 MOCAP = SHARED / "data" / "mocap"
+CMU_DAZ = SHARED / "data" / "cmu_daz"
 needs_shared = pytest.mark.skipif(not MOCAP.is_dir(), reason="shared mocap data not found")
+needs_cmu_daz = pytest.mark.skipif(not CMU_DAZ.is_dir(), reason="shared cmu_daz data not found")
 
 
 def sample_clips() -> list[Path]:
@@ -38,9 +53,13 @@ def sample_clips() -> list[Path]:
     return [c for c in clips if c.parent.name == "bandai"][::150] + [c for c in clips if c.parent.name == "reactidle"][:3]
 
 
-def fk_error(path: Path) -> float:
-    """Max distance (m) between canonical FK and the source's mapped points over a clip."""
+def fk_error(path: Path, preset: str | None = None) -> float:
+    """Max distance (m) between canonical FK and the source's mapped points over a clip.
+
+    With ``preset``, also checks that the automatic choice picked that preset.
+    """
     motion, retargeting, points = retarget_bvh(read_bvh(path))
+    assert preset is None or retargeting.preset.name == preset, path
     source = source_mapped_positions(retargeting, points)
     mapped = ~np.isnan(source[0, :, 0])
     return float(np.linalg.norm(motion.world_points()[:, mapped] - source[:, mapped], axis=-1).max())
@@ -189,6 +208,73 @@ def test_fk_reproduces_every_shared_clip_within_1mm() -> None:
     assert len(clips) >= 1175
     worst = max(fk_error(clip) for clip in clips)
     assert worst < 1e-3
+
+
+@needs_cmu_daz
+def test_fk_reproduces_sample_of_cmu_daz_clips_within_1mm() -> None:
+    clips = find_mocap_files(CMU_DAZ)[::12]
+    assert {c.parent.name for c in clips} >= {"cmu_daz", "salsa"}
+    for clip in clips:
+        assert fk_error(clip, "cmu_daz") < 1e-3, clip
+
+
+@needs_cmu_daz
+@pytest.mark.slow
+def test_fk_reproduces_every_cmu_daz_clip_within_1mm() -> None:
+    clips = find_mocap_files(CMU_DAZ)
+    assert len(clips) >= 124
+    worst = max(fk_error(clip, "cmu_daz") for clip in clips)
+    assert worst < 1e-3
+
+
+@needs_cmu_daz
+def test_cmu_daz_preset_meaning_and_generic_agreement() -> None:
+    """Walks face the root's +Z and knees flex about +X; the generic matcher finds the same joints."""
+    for clip in ("08_01", "08_04", "12_01"):
+        motion = load_mocap_motion(CMU_DAZ / f"{clip}.bvh.gz")
+        forward = quat_to_matrix(motion.rotations[1:, 0])[:, :, 2] * [1.0, 0.0, 1.0]
+        velocity = np.diff(motion.root_positions, axis=0) * [1.0, 0.0, 1.0]
+        cosine = (forward * velocity).sum(-1) / np.linalg.norm(forward, axis=-1) / np.maximum(
+            np.linalg.norm(velocity, axis=-1), 1e-9)
+        assert cosine.mean() > 0.9, clip
+        knee = quat_to_matrix(motion.rotations[:, JOINT_NAMES.index("LeftLeg")])
+        assert np.median(knee[:, 2, 1]) > 0.2 and np.abs(knee[:, 0, 1]).max() < 0.2, clip
+    generic = match_joint_names(source_skeleton(read_bvh(CMU_DAZ / "08_01.bvh.gz")))
+    assert {k: v for k, v in generic.items() if k in JOINT_NAMES} == PRESETS["cmu_daz"].joints
+
+
+def test_frame_rate_override_by_content_hash(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A listed file gets its table rate, plain or gzipped; an explicit fps wins; others keep Frame Time."""
+    text = (FIXTURES / "generic_minimal.bvh").read_bytes()
+    plain, packed = tmp_path / "clip.bvh", tmp_path / "clip.bvh.gz"
+    plain.write_bytes(text)
+    packed.write_bytes(gzip.compress(text))
+    digest = hashlib.sha256(text).hexdigest()
+    assert bvh_sha256(plain) == bvh_sha256(packed) == digest
+    header = read_bvh(plain).fps
+    frames = read_bvh(plain).num_frames
+    assert load_mocap_motion(plain).fps == pytest.approx(header)
+    monkeypatch.setattr(mocap, "FRAME_RATE_OVERRIDES", {(frames, digest): header / 2})
+    for path in (plain, packed):
+        assert clip_frame_rate(read_bvh(path)) == pytest.approx(header / 2)
+        assert load_mocap_motion(path).fps == pytest.approx(header / 2)
+    assert load_mocap_motion(plain, fps=50.0).fps == 50.0
+    monkeypatch.setattr(mocap, "FRAME_RATE_OVERRIDES", {(frames + 1, digest): header / 2})
+    assert load_mocap_motion(plain).fps == pytest.approx(header)
+    with pytest.raises(ValueError, match="fps must be positive"):
+        load_mocap_motion(plain, fps=0.0)
+
+
+@needs_cmu_daz
+def test_cmu_daz_salsa_clips_are_read_at_60_fps() -> None:
+    """The override table names exactly the 28 salsa files; Indian and CMU clips keep 120 fps."""
+    salsa = find_mocap_files(CMU_DAZ / "acrnn" / "salsa")
+    assert len(salsa) == len(FRAME_RATE_OVERRIDES) == 28
+    declared = [int(re.search(r"Frames:\s*(\d+)", gzip.decompress(p.read_bytes()).decode()).group(1)) for p in salsa]
+    assert set(zip(declared, map(bvh_sha256, salsa))) == set(FRAME_RATE_OVERRIDES)
+    assert load_mocap_motion(salsa[0]).fps == 60.0
+    for other in (CMU_DAZ / "08_01.bvh.gz", CMU_DAZ / "acrnn" / "indian" / "04.bvh.gz"):
+        assert load_mocap_motion(other).fps == pytest.approx(120.0, rel=1e-4)
 
 
 @needs_shared
