@@ -1,8 +1,10 @@
 """Measure BVH reading, retargeting exactness and canonical-length error on mocap folders.
 
-    python benchmarks/mocap_retarget.py ../shared/data/mocap [--json per_clip.json]
+    python benchmarks/mocap_retarget.py ../shared/data/mocap ../shared/data/cmu_daz [--json per_clip.json]
 
-Prints, per dataset (parent folder): clip count, median frames, median read and read+retarget
+Prints, per dataset (parent folder: ``bandai``, ``reactidle``; ``cmu_daz`` for its CMU subjects
+08–14 and ``indian``, ``martial``, ``salsa`` for its acRNN clips): clip count, median frames,
+detected units, the loader's frame rates, the presets picked, median read and read+retarget
 times, the max FK error of the retargeted motion against the source's mapped points, and the
 MPJPE of ``to_canonical_lengths`` with fitted and with plain symmetrised lengths.
 """
@@ -38,7 +40,7 @@ def measure_clip(path: Path) -> dict:
     plain = errors(to_canonical_lengths(motion, symmetric_source_lengths(motion.skeleton)).world_points())
     return {
         "clip": path.name, "dataset": path.parent.name, "frames": bvh.num_frames, "units": bvh.units,
-        "fps": bvh.fps, "read_s": read - start, "read_retarget_s": retargeted - start,
+        "fps": motion.fps, "preset": retargeting.preset.name, "read_s": read - start, "read_retarget_s": retargeted - start,
         "fk_max_m": float(errors(motion.world_points()).max()),
         "mpjpe_fitted_m": float(fitted.mean()), "mpjpe_symmetric_m": float(plain.mean()),
     }
@@ -59,7 +61,8 @@ def main() -> None:
             return np.array([r[key] for r in group])
 
         print(f"{dataset}: {len(group)} clips, median {np.median(column('frames')):.0f} frames, "
-              f"units {sorted(set(r['units'] for r in group))}, fps {sorted(set(round(r['fps'], 3) for r in group))}")
+              f"units {sorted(set(r['units'] for r in group))}, fps {sorted(set(round(r['fps'], 3) for r in group))}, "
+              f"presets {sorted(set(r['preset'] for r in group))}")
         print(f"  read median {np.median(column('read_s')) * 1e3:.1f} ms; read+retarget median "
               f"{np.median(column('read_retarget_s')) * 1e3:.1f} ms, p95 {np.percentile(column('read_retarget_s'), 95) * 1e3:.1f} ms")
         print(f"  FK vs source, max {column('fk_max_m').max() * 1e3:.2g} mm")

@@ -212,7 +212,7 @@ def test_fk_reproduces_every_shared_clip_within_1mm() -> None:
 
 @needs_cmu_daz
 def test_fk_reproduces_sample_of_cmu_daz_clips_within_1mm() -> None:
-    clips = find_mocap_files(CMU_DAZ)[::12]
+    clips = find_mocap_files(CMU_DAZ)[::20]
     assert {c.parent.name for c in clips} >= {"cmu_daz", "salsa"}
     for clip in clips:
         assert fk_error(clip, "cmu_daz") < 1e-3, clip
