@@ -161,6 +161,8 @@ def _swap_side(name: str) -> str:
     for a, b in (("Left", "Right"), ("_L", "_R"), (".L", ".R"), ("LHip", "RHip"), ("LThumb", "RThumb")):
         if a in name:
             return name.replace(a, b)
+    if re.match(r"l[A-Z]", name):  # Daz/Poser: lThigh, lShldr
+        return "r" + name[1:]
     raise ValueError(f"no side token in {name!r}")
 
 
@@ -203,6 +205,19 @@ PRESETS: dict[str, RetargetPreset] = {
         }),
         end_sites=_sided({"HeadTop": "Head_End", "LeftToeEnd": "LeftToeBase_End", "LeftHandEnd": "LeftHandIndex1"}),
     ),
+    # cgspeed's "Daz-friendly" CMU conversion (Daz/Poser names, rest pose a T-pose facing +Z,
+    # Y up).  lButtock/rButtock (hip to thigh), the collars and the fingers' first joints carry
+    # no rotation in the data; the foot's End Site is the ball of the foot; the head has no
+    # End Site (only eye joints), so HeadTop and the toe ends are virtual.
+    "cmu_daz": RetargetPreset(
+        name="cmu_daz",
+        joints=_sided({
+            "Hips": "hip", "Spine": "abdomen", "Spine1": "chest", "Neck": "neck", "Head": "head",
+            "LeftUpLeg": "lThigh", "LeftLeg": "lShin", "LeftFoot": "lFoot", "LeftToeBase": "lFoot_End",
+            "LeftShoulder": "lCollar", "LeftArm": "lShldr", "LeftForeArm": "lForeArm", "LeftHand": "lHand",
+        }),
+        end_sites=_sided({"LeftHandEnd": "lMid1"}),
+    ),
     "mixamo": RetargetPreset(
         name="mixamo",
         joints={k: "mixamorig:" + v for k, v in _sided({
@@ -231,7 +246,7 @@ _ROLES: dict[str, str] = {
     "thigh": "thigh", "upleg": "thigh", "upperleg": "thigh", "femur": "thigh", "leg": "shin",
     "shin": "shin", "calf": "shin", "lowerleg": "shin", "knee": "shin", "tibia": "shin",
     "foot": "foot", "ankle": "foot", "toe": "toe", "toes": "toe", "toebase": "toe", "ball": "toe",
-    "collar": "clavicle", "clavicle": "clavicle", "shoulder": "shoulder",
+    "collar": "clavicle", "clavicle": "clavicle", "shoulder": "shoulder", "shldr": "shoulder",
     "upperarm": "upperarm", "arm": "upperarm", "humerus": "upperarm",
     "forearm": "forearm", "lowerarm": "forearm", "elbow": "forearm",
     "hand": "hand", "wrist": "hand",
