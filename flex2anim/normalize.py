@@ -5,6 +5,8 @@ Pixels are first expressed in *image units*: ``u = (x - width / 2) / F0`` and
 image units is ``f' = f_px / F0`` (about 1 for a normal lens).  Each view and frame is then
 centred on the confidence-weighted pelvis (hip midpoint, falling back to the weighted mean) and
 divided by the clip's median 2D body size, so the pose part is translation and scale invariant.
+A view's frame with fewer than :data:`MIN_FRAME_JOINTS` detected joints is treated as empty (no
+pose, no centre, no size of its own: one or two points have no body size).
 Three per-frame context channels keep what the pose part removes: the centre ``(u, v)`` and the
 log of the frame's body size in image units (which, with the bone lengths, tells the depth).
 
@@ -31,6 +33,8 @@ INPUT_CHANNELS = NUM_INPUT_JOINTS * 3 + 3
 DEPTH_TARGET = "depth_over_focal"
 #: Focal length in image units assumed when the user gives none (about 53 degrees across the long side).
 DEFAULT_FOCAL = 1.0
+#: A view's frame with fewer detected input joints than this counts as empty.
+MIN_FRAME_JOINTS = 3
 _HIPS = (H36M_NAMES.index("left_hip"), H36M_NAMES.index("right_hip"))
 _EPS = 1e-6
 
@@ -64,6 +68,7 @@ def model_inputs(keypoints: np.ndarray, width: np.ndarray | float, height: np.nd
     width = np.asarray(width, dtype=np.float64)[..., None, None]
     height = np.asarray(height, dtype=np.float64)[..., None, None]
     conf = np.clip(np.nan_to_num(keypoints[..., 2]), 0.0, 1.0)
+    conf = np.where(((conf > 0).sum(-1) >= MIN_FRAME_JOINTS)[..., None], conf, 0.0)
     uv = pixels_to_image_units(np.nan_to_num(keypoints[..., :2]), width, height)
 
     weight_sum = conf.sum(-1, keepdims=True)

@@ -81,7 +81,9 @@ def test_drops_swaps_and_dropped_views():
     whole_view_missing = np.all(keypoints[..., 2] == 0, axis=-1)
     assert np.all(whole_view_missing.any(axis=1))  # every view loses the person for a while
     assert 0 < np.mean(keypoints[..., 2] == 0) < 0.5
-    swapped = np.all(np.abs(keypoints[..., :2] - pixels[:, :, list(INPUT_MIRROR)]) < 1.0, axis=(-1, -2))
+    present = keypoints[..., 2] > 0
+    mirrored = np.all(np.abs(keypoints[..., :2] - pixels[:, :, list(INPUT_MIRROR)]) < 1.0, axis=-1)
+    swapped = np.all(mirrored | ~present, axis=-1) & present.any(-1)  # missing joints say nothing
     assert 0.05 < swapped.mean() < 0.8
     assert np.all(keypoints[keypoints[..., 2] == 0][:, :2] == 0)
 

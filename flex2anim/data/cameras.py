@@ -2,15 +2,19 @@
 
 World frame: Y up, floor at ``y = 0``, metres.  Camera frame (OpenCV): x right, y down,
 z forward.  A camera pose is its world-from-camera rotation (columns = camera axes in world
-coordinates) and its centre.  Focal lengths are drawn as 35 mm-equivalent values (36 mm across
-the image's long side): ``f_px = f_mm / 36 * max(width, height)``.
+coordinates) and its centre.  Focal lengths are drawn in image units, ``f' = f_px / max(width,
+height)`` (0.45 is a wide phone lens, about 16 mm 35 mm-equivalent; 1.3 a short tele, about 47 mm).
+Heights run from floor level to overhead (a mixture: mostly eye level, some low, some high).
 
 A camera is *static* (pose and focal fixed for the whole window) or *moving*, of one kind
 (equally likely): ``orbit`` (circles the subject while tracking it), ``track`` (pan/tilt from a
 fixed place, following the subject with a lag), ``dolly`` (moves along a straight line while
 tracking), ``zoom`` (fixed pose, smooth focal change) or ``handheld`` (fixed aim with small
 smooth rotation and position shake).  Orbit, track and dolly cameras may also zoom and shake.
-Every camera has a small constant roll and aims slightly off the subject.
+Every camera has a small constant roll and aims slightly off the subject; large rolls (up to
++-45 degrees) are added afterwards as an exact in-plane rotation (:func:`roll_matrices`, used by
+``flex2anim.data.sample``).  :func:`rig_azimuths` spreads a static rig's cameras around the
+subject.
 """
 
 from __future__ import annotations
@@ -29,7 +33,6 @@ RESOLUTIONS: tuple[tuple[int, int, float], ...] = (
 )
 MOVING_KINDS: tuple[str, ...] = ("orbit", "track", "dolly", "zoom", "handheld")
 _TRACKING_KINDS = ("orbit", "track", "dolly")
-_FULL_FRAME_MM = 36.0
 _UP = np.array([0.0, 1.0, 0.0])
 
 
@@ -39,11 +42,15 @@ class CameraConfig:
 
     Attributes:
         distance_range: horizontal distance from the subject's mean root position.
-        height_range: camera height above the floor.
-        focal_mm_range: 35 mm-equivalent focal length (drawn log-uniformly).
+        height_range: camera height above the floor, floor level to overhead.
+        typical_height_range, typical_height_prob: the eye-level heights drawn with this
+            probability (else uniform over ``height_range``).
+        focal_range: focal length in image units, ``f_px / max(width, height)`` (log-uniform).
         body_fraction_range: wanted body height as a fraction of the image height (the
             focal or distance is adjusted towards it, within the ranges above).
-        roll_sigma, max_roll: constant camera roll (normal, clipped).
+        roll_sigma, max_roll: constant camera roll (normal, clipped) of the camera itself.
+        wide_roll_prob, wide_roll: probability and range (uniform, +-) of an extra in-plane
+            roll of a view (:func:`draw_view_roll`), else a normal one of ``roll_sigma``.
         aim_jitter: constant aim offset as a fraction of the half field of view.
         principal_jitter: principal-point offset std as a fraction of the long side.
         orbit_speed: orbit angular speed range (either direction).
@@ -56,12 +63,16 @@ class CameraConfig:
         resolutions: ``(width, height, weight)`` image sizes.
     """
 
-    distance_range: tuple[float, float] = (2.0, 10.0)
-    height_range: tuple[float, float] = (0.3, 3.0)
-    focal_mm_range: tuple[float, float] = (20.0, 100.0)
+    distance_range: tuple[float, float] = (2.0, 9.0)
+    height_range: tuple[float, float] = (0.05, 5.0)
+    typical_height_range: tuple[float, float] = (0.8, 2.0)
+    typical_height_prob: float = 0.6
+    focal_range: tuple[float, float] = (0.45, 1.3)
     body_fraction_range: tuple[float, float] = (0.3, 0.9)
     roll_sigma: float = 2.0
     max_roll: float = 6.0
+    wide_roll_prob: float = 0.5
+    wide_roll: float = 45.0
     aim_jitter: float = 0.15
     principal_jitter: float = 0.01
     orbit_speed: tuple[float, float] = (5.0, 40.0)
@@ -110,9 +121,64 @@ def look_at(centres: np.ndarray, targets: np.ndarray) -> np.ndarray:
     return np.stack([right, down, forward], axis=-1)
 
 
-def focal_mm_to_px(focal_mm: np.ndarray | float, image_size: np.ndarray) -> np.ndarray:
-    """35 mm-equivalent focal length to pixels for an image of ``(width, height)``."""
-    return np.asarray(focal_mm) / _FULL_FRAME_MM * float(max(image_size))
+def roll_matrices(angles: np.ndarray) -> np.ndarray:
+    """``(..., 3, 3)`` rotations by ``angles`` (radians) about the camera z axis (optical axis).
+
+    A view rolled by ``a`` sees camera-frame points ``R @ p``; with square pixels its image is
+    the original one rotated by ``a`` about the principal point (clockwise on screen, y down).
+    """
+    cos, sin = np.cos(angles), np.sin(angles)
+    zero, one = np.zeros_like(cos), np.ones_like(cos)
+    return np.stack([np.stack([cos, -sin, zero], -1), np.stack([sin, cos, zero], -1),
+                     np.stack([zero, zero, one], -1)], -2)
+
+
+def roll_views(
+    angles: np.ndarray, pixels: np.ndarray, principal_px: np.ndarray, camera_points: np.ndarray,
+    camera_rotations: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Roll each view about its optical axis: the exact in-plane rotation augmentation.
+
+    The 2D rotates about the principal point and the camera-frame 3D about the camera z axis,
+    so projecting the rolled 3D (square pixels) gives the rolled 2D exactly.
+
+    Args:
+        angles: ``(K,)`` roll angles, radians.
+        pixels: ``(K, T, P, 2)`` pixel positions.
+        principal_px: ``(K, 2)`` principal points, pixels.
+        camera_points: ``(K, T, Q, 3)`` camera-frame points (any root-relative or absolute).
+        camera_rotations: ``(K, T, 3, 3)`` world-from-camera rotations.
+
+    Returns:
+        ``(pixels, camera_points, camera_rotations)`` of the rolled views.
+    """
+    roll = roll_matrices(np.asarray(angles, dtype=np.float64))[:, None]
+    centre = principal_px[:, None, None, :]
+    rolled_pixels = np.einsum("ktij,ktpj->ktpi", roll[..., :2, :2], pixels - centre) + centre
+    rolled_points = np.einsum("ktij,ktpj->ktpi", roll, camera_points)
+    return rolled_pixels, rolled_points, camera_rotations @ np.swapaxes(roll, -1, -2)
+
+
+def draw_view_roll(rng: np.random.Generator, config: "CameraConfig") -> float:
+    """An extra in-plane roll of one view, radians: uniform over ``+-wide_roll`` with
+    probability ``wide_roll_prob``, else normal with ``roll_sigma`` (degrees in the config)."""
+    if rng.random() < config.wide_roll_prob:
+        return float(np.radians(rng.uniform(-config.wide_roll, config.wide_roll)))
+    return float(np.radians(rng.normal(0.0, config.roll_sigma)))
+
+
+def rig_azimuths(rng: np.random.Generator, views: int, jitter: float = 0.35) -> np.ndarray:
+    """``(views,)`` azimuths in radians of a rig around the subject: evenly spread from a random
+    start, each moved by up to ``+-jitter`` of the spacing."""
+    spacing = 2.0 * np.pi / views
+    return rng.uniform(0.0, 2.0 * np.pi) + spacing * (np.arange(views) + rng.uniform(-jitter, jitter, views))
+
+
+def _draw_height(rng: np.random.Generator, config: "CameraConfig") -> float:
+    """A camera height in metres (see :class:`CameraConfig`)."""
+    if rng.random() < config.typical_height_prob:
+        return float(rng.uniform(*config.typical_height_range))
+    return float(rng.uniform(*config.height_range))
 
 
 def _smooth_noise(rng: np.random.Generator, frames: int, dims: int, coefficient: float) -> np.ndarray:
@@ -136,6 +202,7 @@ def sample_camera(
     fps: float,
     config: CameraConfig = CameraConfig(),
     moving: bool = False,
+    azimuth: float | None = None,
 ) -> CameraTrack:
     """One random camera filming a subject.
 
@@ -146,6 +213,8 @@ def sample_camera(
         fps: frame rate of the window (speeds are per second).
         config: the camera distribution.
         moving: a moving camera (one of :data:`MOVING_KINDS`, equally likely) or a static one.
+        azimuth: the camera's (starting) direction from the subject, radians about world Y
+            (random when omitted; :func:`rig_azimuths` for a rig).
 
     Returns:
         the :class:`CameraTrack`.
@@ -159,20 +228,21 @@ def sample_camera(
 
     centre = root_positions.mean(axis=0)
     extent = np.ptp(root_positions[:, [0, 2]], axis=0).max() + 0.8 * body_height
-    focal = focal_mm_to_px(np.exp(rng.uniform(*np.log(config.focal_mm_range))), image_size)
+    long_side = float(image_size.max())
+    focal = long_side * np.exp(rng.uniform(*np.log(config.focal_range)))
     fraction = rng.uniform(*config.body_fraction_range)
     distance = focal * body_height / (fraction * height)
     if kind not in ("orbit", "track"):  # cameras that do not keep their distance to a moving subject
         distance = max(distance, focal * extent / (0.9 * width))
     distance = float(np.clip(distance, *config.distance_range))
-    fmin, fmax = focal_mm_to_px(np.array(config.focal_mm_range), image_size)
+    fmin, fmax = long_side * np.array(config.focal_range)
     low, high = np.array(config.body_fraction_range) * height * distance / body_height
     focal = float(np.clip(np.clip(focal, low, high), fmin, fmax))
 
-    azimuth = np.full(frames, rng.uniform(0.0, 2.0 * np.pi))
+    azimuth = np.full(frames, rng.uniform(0.0, 2.0 * np.pi) if azimuth is None else azimuth)
     if kind == "orbit":
         azimuth += np.radians(rng.uniform(*config.orbit_speed)) * rng.choice([-1.0, 1.0]) * times
-    centres = np.stack([centre[0] + distance * np.sin(azimuth), np.full(frames, rng.uniform(*config.height_range)),
+    centres = np.stack([centre[0] + distance * np.sin(azimuth), np.full(frames, _draw_height(rng, config)),
                         centre[2] + distance * np.cos(azimuth)], axis=-1)
     if kind == "dolly":
         angle = rng.uniform(0.0, 2.0 * np.pi)

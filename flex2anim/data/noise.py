@@ -4,7 +4,11 @@ A real 2D detector (OpenPose, RTMPose, MediaPipe ...) makes errors that scale wi
 size in the image, larger at the extremities, correlated over time; it sometimes jumps far
 off, swaps left and right, misses joints (occlusion) or the whole person for some frames, and
 its confidence drops when it is wrong; some detectors have no foot keypoints at all.  Joints
-hidden behind the torso (:func:`self_occluded`) are worse on every count.  :func:`detector_keypoints` imitates all of these on
+hidden behind the torso (:func:`self_occluded`) are worse on every count: more jitter, a
+structured error (pulled towards the visible joint of the other side, as detectors do) and a
+low confidence.  Confidence is tied to the error twice: a view's peak confidence falls with its
+quality factor (worse views are less confident throughout) and each joint's confidence falls
+with its own error from about the jitter's size on.  :func:`detector_keypoints` imitates all of these on
 exact projections.  ``level`` scales every effect: ``0`` gives the exact projections with
 confidence 1 (points behind the camera or outside the image are always missing).
 
@@ -68,11 +72,15 @@ class NoiseConfig:
         no_toes_prob: probability that a view comes from a detector without foot keypoints
             (COCO-17 and the like): its big toes are missing in every frame.
         occluded_jitter: error multiplier of a joint hidden behind the torso.
+        occluded_pull: uniform range of the fraction of the way from a hidden joint to its
+            other-side counterpart by which it is misplaced (one value per view and joint).
         occluded_drop_rate: extra dropout start probability per frame of a hidden joint.
         occluded_confidence: confidence multiplier of a hidden joint.
         torso_half_width: the torso's half width (and half depth) in metres for
             :func:`self_occluded`.
-        confidence_range: uniform range of a view's peak confidence.
+        confidence_range: a view's peak confidence runs from ``high`` (best quality factor)
+            to ``low`` (worst), linearly in the log of the quality factor.
+        confidence_peak_sigma: std of the view peak's own noise (then clipped to the range).
         confidence_floor: the fraction of the peak that a far-off joint keeps.
         confidence_error: the error (fraction of body size) at which the confidence's
             error-dependent part falls to ``exp(-1/2)``.
@@ -93,13 +101,15 @@ class NoiseConfig:
     view_drop_length: tuple[int, int] = (3, 24)
     no_toes_prob: float = 0.25
     occluded_jitter: float = 2.0
+    occluded_pull: tuple[float, float] = (0.0, 0.6)
     occluded_drop_rate: float = 0.05
-    occluded_confidence: float = 0.6
+    occluded_confidence: float = 0.5
     torso_half_width: float = 0.13
     confidence_range: tuple[float, float] = (0.5, 0.98)
-    confidence_floor: float = 0.35
-    confidence_error: float = 0.05
-    confidence_sigma: float = 0.06
+    confidence_peak_sigma: float = 0.04
+    confidence_floor: float = 0.3
+    confidence_error: float = 0.025
+    confidence_sigma: float = 0.04
 
 
 def body_size(pixels: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -181,7 +191,8 @@ def detector_keypoints(
     if level == 0:
         noisy, confidence = pixels.copy(), np.ones(visible.shape)
     else:
-        quality = np.exp(rng.uniform(*np.log(config.view_quality), views))[:, None, None]
+        log_quality = rng.uniform(*np.log(config.view_quality), views)
+        quality = np.exp(log_quality)[:, None, None]
         hidden = np.zeros(visible.shape, dtype=bool) if occluded is None else occluded
         sigma = level * config.jitter * quality * _SCALE * size[..., None]
         sigma = np.where(hidden, config.occluded_jitter * sigma, sigma)
@@ -193,6 +204,9 @@ def detector_keypoints(
         bias = rng.standard_normal((views, 1, joints, 2))
         shares = np.sqrt([config.bias_share, config.white_share, 1.0 - config.bias_share - config.white_share])
         error = sigma[..., None] * (shares[0] * bias + shares[1] * white + shares[2] * correlated)
+        # A hidden joint is drawn towards its visible other-side joint (one pull per view and joint).
+        pull = level * rng.uniform(*config.occluded_pull, (views, 1, joints, 1))
+        error = np.where(hidden[..., None], error + pull * (pixels[:, :, list(INPUT_MIRROR)] - pixels), error)
 
         # A jump keeps the offset drawn at its start (a detector locked on a wrong place).
         starts = rng.random((views, frames, joints)) < level * config.outlier_rate
@@ -202,7 +216,11 @@ def detector_keypoints(
         jump = np.take_along_axis(jump, latest[..., None], axis=1)
         error = np.where(jumps[..., None], error + jump, error)
 
-        peak = rng.uniform(*config.confidence_range, (views, 1, 1))
+        low, high = config.confidence_range
+        span = np.log(config.view_quality[1] / config.view_quality[0])
+        worst = (log_quality - np.log(config.view_quality[0])) / span if span > 0 else np.zeros(views)
+        peak = high - (high - low) * worst + rng.normal(0.0, config.confidence_peak_sigma, views)
+        peak = np.clip(peak, low, high)[:, None, None]
         relative = np.linalg.norm(error, axis=-1) / (config.confidence_error * size[..., None])
         fall = config.confidence_floor + (1.0 - config.confidence_floor) * np.exp(-0.5 * relative**2)
         confidence = peak * fall + rng.normal(0.0, config.confidence_sigma, relative.shape)

@@ -10,8 +10,11 @@ its seed):
 3. mirroring with probability ``mirror_prob``; a random yaw about the world Y axis and the
    window's mean root moved above the origin;
 4. world points = FK(canonical skeleton with these lengths, the rotations, the root);
-5. K cameras (:mod:`cameras`), projection (:mod:`projection`), detector noise (:mod:`noise`)
-   and the model's input normalisation (``flex2anim.normalize.model_inputs``).
+5. K cameras (:mod:`cameras`): with probability ``rig_prob`` (K >= 2) a static rig spread
+   around the subject, else each camera alone (moving with probability ``moving``);
+6. projection (:mod:`projection`), an in-plane roll of every view (:func:`cameras.roll_views`,
+   2D and camera-frame 3D together), detector noise (:mod:`noise`) and the model's input
+   normalisation (``flex2anim.normalize.model_inputs``).
 
 The keys of the returned dict are documented in :func:`make_sample`.
 """
@@ -33,7 +36,7 @@ from flex2anim.data.augment import (
     resample_indices,
     yaw_quat,
 )
-from flex2anim.data.cameras import CameraConfig, sample_camera
+from flex2anim.data.cameras import CameraConfig, draw_view_roll, rig_azimuths, roll_views, sample_camera
 from flex2anim.data.clips import Clip
 from flex2anim.data.noise import NoiseConfig, detector_keypoints, self_occluded
 from flex2anim.data.projection import camera_to_pixels, in_front, world_to_camera
@@ -57,6 +60,8 @@ class SampleConfig:
         views: a fixed view count K, or probabilities of K = 1, 2, ... (:data:`VIEW_PROBABILITIES`).
         noise: detector noise level (0 = exact projections with confidence 1).
         moving: probability that a camera moves (each view drawn alone); 0 = all static.
+        rig_prob: probability that the K >= 2 views are a static rig around the subject.
+        roll: apply the views' in-plane roll (``cameras.draw_view_roll``); False = none.
         mirror_prob: probability of a left/right mirrored motion.
         bones: the bone-length distribution.
         cameras: the camera distribution.
@@ -69,6 +74,8 @@ class SampleConfig:
     views: int | tuple[float, ...] = VIEW_PROBABILITIES
     noise: float = 1.0
     moving: float = 0.5
+    rig_prob: float = 0.25
+    roll: bool = True
     mirror_prob: float = 0.5
     bones: BoneLengthConfig = field(default_factory=BoneLengthConfig)
     cameras: CameraConfig = field(default_factory=CameraConfig)
@@ -171,10 +178,12 @@ def make_sample(clip: Clip, rng: np.random.Generator, config: SampleConfig = Sam
 
     views = draw_view_count(rng, config.views)
     body_height = rest_height(motion.bone_lengths)
+    rig = views >= 2 and rng.random() < config.rig_prob
+    azimuths = rig_azimuths(rng, views) if rig else [None] * views
     tracks = [
         sample_camera(rng, motion.root_positions, body_height, motion.fps, config.cameras,
-                      moving=rng.random() < config.moving)
-        for _ in range(views)
+                      moving=not rig and rng.random() < config.moving, azimuth=azimuth)
+        for azimuth in azimuths
     ]
     cam_rot = np.stack([t.rotations for t in tracks])
     centres = np.stack([t.centres for t in tracks])
@@ -183,8 +192,11 @@ def make_sample(clip: Clip, rng: np.random.Generator, config: SampleConfig = Sam
     image_size = np.stack([t.image_size for t in tracks])
 
     camera_points = world_to_camera(world, cam_rot, centres)
+    pixels = camera_to_pixels(camera_points[:, :, list(INPUT_INDICES)], focal, principal)
+    if config.roll:
+        rolls = np.array([draw_view_roll(rng, config.cameras) for _ in range(views)])
+        pixels, camera_points, cam_rot = roll_views(rolls, pixels, principal, camera_points, cam_rot)
     inputs_camera = camera_points[:, :, list(INPUT_INDICES)]
-    pixels = camera_to_pixels(inputs_camera, focal, principal)
     occluded = self_occluded(inputs_camera, pixels, focal, config.detector.torso_half_width)
     keypoints = detector_keypoints(rng, pixels, in_front(inputs_camera), image_size, config.noise, config.detector,
                                    occluded)

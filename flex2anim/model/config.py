@@ -26,6 +26,9 @@ class ModelConfig:
             (no fusion: every view is encoded alone and the shared outputs are averaged over views).
         discriminator_channels: width of each per-joint discriminator D_j.
         dropout: dropout probability inside the temporal blocks.
+        frame_mask: weigh views per frame: a view that detected nothing in a frame (all input
+            confidences 0) is neither attended to nor pooled in that frame.  ``False`` (the
+            value of model files written before this option) masks whole views only.
     """
 
     channels: int = 128
@@ -39,6 +42,7 @@ class ModelConfig:
     fusion: str = "attention"
     discriminator_channels: int = 16
     dropout: float = 0.0
+    frame_mask: bool = False
 
     def __post_init__(self) -> None:
         if self.fusion not in FUSION_TYPES:

@@ -5,6 +5,10 @@ per view with weights shared across views (temporal convolutions) or a masked, s
 function over the views (attention without positional encoding, masked pooling), so the
 fused features do not depend on the order of the views, and a view whose ``view_mask`` entry
 is ``False`` has no influence on any other view or on the pooled features.
+
+A mask is ``(B, K)`` (per clip) or ``(B, K, T)`` (per frame, :func:`frame_view_mask`): a view
+masked at frame ``t`` is neither attended to nor pooled at ``t`` (it still attends to the others).
+Every frame needs at least one True view.
 """
 
 from __future__ import annotations
@@ -49,19 +53,36 @@ class CrossViewAttention(nn.Module):
         self.attention = nn.MultiheadAttention(channels, heads, batch_first=True)
 
     def forward(self, x: torch.Tensor, view_mask: torch.Tensor) -> torch.Tensor:
-        """``x (B, K, C, T)``, ``view_mask (B, K)`` bool -> ``(B, K, C, T)``."""
+        """``x (B, K, C, T)``, ``view_mask (B, K)`` or ``(B, K, T)`` bool -> ``(B, K, C, T)``."""
         batch, views, channels, frames = x.shape
         tokens = x.permute(0, 3, 1, 2).reshape(batch * frames, views, channels)
-        ignore = (~view_mask).repeat_interleave(frames, dim=0)
+        if view_mask.dim() == 3:
+            ignore = (~view_mask).permute(0, 2, 1).reshape(batch * frames, views)
+        else:
+            ignore = (~view_mask).repeat_interleave(frames, dim=0)
         normed = self.norm(tokens)
         attended, _ = self.attention(normed, normed, normed, key_padding_mask=ignore, need_weights=False)
         attended = attended.reshape(batch, frames, views, channels).permute(0, 2, 3, 1)
         return x + attended
 
 
+def frame_view_mask(view_mask: torch.Tensor, seen: torch.Tensor) -> torch.Tensor:
+    """``(B, K, T)`` per-frame view mask: ``view_mask (B, K)`` and ``seen (B, K, T)``, except in
+    frames that no view of the clip saw, which keep ``view_mask`` (nothing better to weigh)."""
+    frames = view_mask[:, :, None] & seen
+    return torch.where(frames.any(1, keepdim=True), frames, view_mask[:, :, None].expand_as(frames))
+
+
+def _frame_mask(view_mask: torch.Tensor, frames: int) -> torch.Tensor:
+    """A ``(B, K)`` or ``(B, K, T)`` mask as ``(B, K, T)``."""
+    return view_mask if view_mask.dim() == 3 else view_mask[:, :, None].expand(-1, -1, frames)
+
+
 def masked_view_mean(x: torch.Tensor, view_mask: torch.Tensor) -> torch.Tensor:
-    """Mean of ``(B, K, ...)`` over the views where ``view_mask (B, K)`` is True -> ``(B, ...)``."""
-    weight = view_mask.to(x.dtype).reshape(view_mask.shape + (1,) * (x.dim() - 2))
+    """Mean of ``(B, K, ...)`` over the views where ``view_mask`` is True -> ``(B, ...)``.
+
+    ``view_mask`` is ``(B, K)``, or ``(B, K, T)`` for ``x (B, K, T, ...)`` (per frame)."""
+    weight = view_mask.to(x.dtype).reshape(view_mask.shape + (1,) * (x.dim() - view_mask.dim()))
     return (x * weight).sum(1) / weight.sum(1).clamp_min(1.0)
 
 
@@ -73,12 +94,13 @@ class ViewPooling(nn.Module):
         self.score = nn.Conv1d(channels, 1, 1) if attention else None
 
     def forward(self, x: torch.Tensor, view_mask: torch.Tensor) -> torch.Tensor:
-        """``x (B, K, C, T)`` -> view-agnostic ``(B, C, T)``."""
-        if self.score is None:
-            return masked_view_mean(x, view_mask)
+        """``x (B, K, C, T)``, ``view_mask (B, K)`` or ``(B, K, T)`` -> view-agnostic ``(B, C, T)``."""
         batch, views, channels, frames = x.shape
+        mask = _frame_mask(view_mask, frames)
+        if self.score is None:
+            return masked_view_mean(x.transpose(2, 3), mask).transpose(1, 2)
         logits = self.score(x.reshape(batch * views, channels, frames)).reshape(batch, views, 1, frames)
-        logits = logits.masked_fill(~view_mask[:, :, None, None], float("-inf"))
+        logits = logits.masked_fill(~mask[:, :, None], float("-inf"))
         return (torch.softmax(logits, dim=1) * x).sum(1)
 
 
@@ -114,7 +136,8 @@ class FusionLayer(nn.Module):
 
         Args:
             inputs: ``(B, K, C_in, T)`` per-view features.
-            view_mask: ``(B, K)`` bool, at least one True per row.
+            view_mask: ``(B, K)`` or per frame ``(B, K, T)`` bool, at least one True per clip
+                (and frame).
 
         Returns:
             ``(per_view (B, K, C, T), pooled (B, C, T) or None for "mono")``.

@@ -14,7 +14,7 @@ from torch import nn
 from flex2anim.kinematics import end_site_positions, forward_kinematics
 from flex2anim.model.config import ModelConfig
 from flex2anim.model.encoders import RootEncoder, RotationEncoder, SkeletonEncoder
-from flex2anim.model.fusion import FusionLayer, masked_view_mean
+from flex2anim.model.fusion import FusionLayer, frame_view_mask, masked_view_mean
 from flex2anim.normalize import DEFAULT_FOCAL, INPUT_CHANNELS
 from flex2anim.rotations import sixd_to_matrix
 from flex2anim.skeleton import END_SITE_PARENTS, NUM_JOINTS, PARENTS, bone_lengths_to_offsets
@@ -22,6 +22,8 @@ from flex2anim.skeleton import END_SITE_PARENTS, NUM_JOINTS, PARENTS, bone_lengt
 #: Index of the image-unit 2D root centre ``(u, v)`` and of ``log_size`` in the input channels.
 CENTRE_CHANNELS = slice(INPUT_CHANNELS - 3, INPUT_CHANNELS - 1)
 LOG_SIZE_CHANNEL = INPUT_CHANNELS - 1
+#: The confidence channels of the input joints.
+CONFIDENCE_CHANNELS = slice(2, INPUT_CHANNELS - 3, 3)
 
 
 def rotations_to_points(
@@ -94,7 +96,8 @@ class FlexNet(nn.Module):
     ``forward(inputs (B, K, T, 60), view_mask (B, K) bool) -> FlexOutput`` for any ``K >= 1`` and
     ``T >= 1``.  The shared outputs do not depend on the order of views and per-view outputs follow
     it; masked views (``False``) do not influence any output (their own per-view outputs are
-    meaningless).  The discriminators of the adversarial loss live in
+    meaningless).  With ``config.frame_mask`` the views are also weighed per frame: a view with
+    no detected joint in a frame is left out of that frame's cross-view attention and pooling.  The discriminators of the adversarial loss live in
     :class:`flex2anim.model.discriminator.RotationDiscriminator`, outside this module.
     """
 
@@ -117,13 +120,16 @@ class FlexNet(nn.Module):
         if not bool(view_mask.any(1).all()):
             raise ValueError("every clip needs at least one view with view_mask True")
         x = inputs.masked_fill(~view_mask[:, :, None, None], 0.0).transpose(2, 3)
-        q_view, q_pooled = self.fuse_q(x, view_mask)
-        s_view, s_pooled = self.fuse_s(x, view_mask)
+        mask = view_mask
+        if self.config.frame_mask:
+            mask = frame_view_mask(view_mask, x[:, :, CONFIDENCE_CHANNELS].sum(2) > 0)
+        q_view, q_pooled = self.fuse_q(x, mask)
+        s_view, s_pooled = self.fuse_s(x, mask)
 
         if q_pooled is None:  # "mono": encode every view alone and average the shared outputs
             sixd, logits = self.rotation_encoder(q_view.flatten(0, 1))
-            sixd = masked_view_mean(sixd.reshape(batch, views, frames, -1, 6), view_mask)
-            logits = masked_view_mean(logits.reshape(batch, views, frames, 2), view_mask)
+            sixd = masked_view_mean(sixd.reshape(batch, views, frames, -1, 6), mask)
+            logits = masked_view_mean(logits.reshape(batch, views, frames, 2), mask)
             clip = self.skeleton_encoder.clip_features(s_view.flatten(0, 1)).reshape(batch, views, -1)
             lengths = self.skeleton_encoder.lengths_from_features(masked_view_mean(clip, view_mask))
             shared = q_view
