@@ -17,6 +17,7 @@ from flex2anim.errors import InputError
 _SHORTCUTS = {
     "epochs": "epochs", "steps": "steps", "batch_size": "batch_size", "lr": "lr", "window": "window",
     "seed": "seed", "device": "device", "workers": "workers", "max_time": "max_time", "threads": "threads",
+    "init_from": "init_from",
 }
 
 
@@ -37,6 +38,8 @@ _SHORTCUTS = {
 @click.option("--workers", type=int, help="Data-loader worker processes.")
 @click.option("--threads", type=int, help="torch CPU threads (0 = default).")
 @click.option("--max-time", type=float, help="Stop after this many seconds of wall time.")
+@click.option("--init-from", type=str, metavar="MODEL",
+              help="Start from this model file's weights (fine-tuning), e.g. the shipped model.")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 def train(data, out, config_file, overrides, resume, no_progress, **shortcuts) -> None:

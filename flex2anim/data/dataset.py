@@ -12,7 +12,9 @@ Typical use::
 
 Sample ``i`` of epoch ``e`` is drawn from ``numpy.random.default_rng([seed, e, i])``, so a
 dataset is deterministic given its seed whatever the number of loader workers.  The clip is
-chosen with probability proportional to its duration (or in turn with ``cycle_clips``).
+chosen with probability proportional to its duration (or in turn with ``cycle_clips``); with
+``sources`` (one label per clip) a source is first drawn uniformly, then one of its clips by
+duration, so every source gets the same share of samples whatever its size.
 
 Batches (:func:`collate`) pad the view axis to the largest K in the batch; ``view_mask``
 ``(B, K)`` is True for real views and every loss must ignore the padded ones (their arrays
@@ -70,6 +72,7 @@ class FlexDataset(Dataset):
         cycle_clips: take clip ``i % len(clips)`` for sample ``i`` instead of a random clip.
         val_fraction: the validation fraction of the split.
         config: a full :class:`SampleConfig` (the arguments above override its fields).
+        sources: one source label per clip of ``clips`` for source-balanced sampling.
     """
 
     def __init__(
@@ -88,7 +91,11 @@ class FlexDataset(Dataset):
         cycle_clips: bool = False,
         val_fraction: float = DEFAULT_VAL_FRACTION,
         config: SampleConfig | None = None,
+        sources: Sequence[str] | None = None,
     ) -> None:
+        if sources is not None and len(sources) != len(clips):
+            raise ValueError(f"{len(sources)} source labels for {len(clips)} clips")
+        labels = dict(zip(map(id, clips), sources or [""] * len(clips)))
         in_split = split_clips(clips, split, val_fraction)
         if not in_split:
             raise ValueError(f"no clips in split {split!r} (of {len(clips)} clips)")
@@ -96,6 +103,7 @@ class FlexDataset(Dataset):
         # unless no clip is long enough.
         long_enough = [c for c in in_split if (c.num_frames - 1) / c.fps >= (window - 1) / fps]
         self.clips = long_enough or in_split
+        self.sources = [labels[id(c)] for c in self.clips]
         if epoch_length < 1:
             raise ValueError(f"epoch_length must be positive, got {epoch_length}")
         self.config = replace(
@@ -107,7 +115,10 @@ class FlexDataset(Dataset):
         self.epoch_length = epoch_length
         self.cycle_clips = cycle_clips
         durations = np.array([c.num_frames / c.fps for c in self.clips])
-        self._cumulative = np.cumsum(durations) / durations.sum()
+        # Each source gets the same total probability, shared among its clips by duration.
+        names, index = np.unique(self.sources, return_inverse=True)
+        share = durations / np.bincount(index, weights=durations)[index] / len(names)
+        self._cumulative = np.cumsum(share)
 
     def set_epoch(self, epoch: int) -> None:
         """Draw the samples of another epoch (call before iterating a loader)."""

@@ -24,6 +24,8 @@ except ModuleNotFoundError:  # Python < 3.11
     import tomli as tomllib
 
 DEVICES = ("auto", "cpu", "cuda")
+#: Held-out subjects: CMU subject 14 (cmu_daz), ReActIdle subject 003; Bandai by name hash.
+DEFAULT_VAL_HOLDOUT: dict[str, list[str]] = {"cmu_daz": ["^14_"], "reactidle": ["^003_"]}
 
 
 @dataclass(frozen=True)
@@ -38,8 +40,16 @@ class TrainConfig:
         noise: detector-noise level of the training samples (0 = exact 2D).
         moving: probability that a virtual camera moves.
         fps_jitter: relative random change of the sample frame rate.
-        val_fraction: fraction of clips held out for validation (by name hash).
-        val_samples: validation samples per validation set (4 views, clean and noisy).
+        fps: the frame rate the network is trained at (stored in the model files; inference
+            resamples clips to it).
+        val_fraction: fraction of clips held out for validation (by name hash) in sources
+            without ``val_holdout`` patterns.
+        val_holdout: per data source (the ``--data`` folder's name), regular expressions of
+            the clip file names held out for validation (whole subjects: ``"^14_"`` is CMU
+            subject 14).
+        val_samples: validation samples per validation set (per source: 4 views clean and
+            noisy, 1 view noisy).
+        init_from: a model file whose weights start the run (fine-tuning); empty = random.
         epochs: number of epochs (each ``steps_per_epoch`` optimiser steps; validation and a
             checkpoint at each epoch end).
         steps_per_epoch: optimiser steps per epoch.
@@ -70,8 +80,11 @@ class TrainConfig:
     noise: float = 1.0
     moving: float = 0.5
     fps_jitter: float = 0.2
+    fps: float = 30.0
     val_fraction: float = 0.05
+    val_holdout: dict[str, list[str]] = field(default_factory=lambda: dict(DEFAULT_VAL_HOLDOUT))
     val_samples: int = 64
+    init_from: str = ""
     epochs: int = 10
     steps_per_epoch: int = 250
     steps: int = 0
@@ -101,8 +114,12 @@ class TrainConfig:
             raise ValueError("steps, max_time, workers and threads must be >= 0")
         if not self.views or min(self.views) < 0 or sum(self.views) <= 0:
             raise ValueError(f"views must be non-negative probabilities with a positive sum, got {self.views}")
-        if self.lr <= 0 or self.discriminator_lr <= 0 or self.val_samples < 1:
-            raise ValueError("learning rates and val_samples must be positive")
+        if self.lr <= 0 or self.discriminator_lr <= 0 or self.val_samples < 1 or self.fps <= 0:
+            raise ValueError("learning rates, fps and val_samples must be positive")
+        if not isinstance(self.val_holdout, dict) or not all(
+            isinstance(v, list) and all(isinstance(x, str) for x in v) for v in self.val_holdout.values()
+        ):
+            raise ValueError(f"val_holdout must map source names to lists of patterns, got {self.val_holdout!r}")
 
     @property
     def total_steps(self) -> int:

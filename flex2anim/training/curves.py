@@ -33,13 +33,16 @@ def plot_learning_curve(metrics_path: str | Path, png_path: str | Path) -> None:
     left.set_xlabel("step")
     left.set_title("training losses")
     left.legend()
-    for key, label in (("mpjpe_clean", "4 views, noise-free 2D"), ("mpjpe_noisy", "4 views, noisy 2D")):
+    sources = sorted({k[6:-6] for r in val for k in r if k.startswith("mpjpe_") and k.endswith("_noisy")})
+    lines = [("mpjpe_clean", "4 views, noise-free 2D"), ("mpjpe_noisy", "4 views, noisy 2D")]
+    lines += [(f"mpjpe_{s}_noisy", f"{s}: 4 views, noisy 2D") for s in sources]
+    for key, label in lines:
         points = [(r["step"], r[key]) for r in val if key in r]
         if points:
             right.plot(*zip(*points), marker="o", label=label)
     right.set_xlabel("step")
     right.set_ylabel("MPJPE (mm, protocol #1)")
-    right.set_title("validation (held-out clips)")
+    right.set_title("validation (held-out clips; mean over sources)")
     right.grid(alpha=0.3)
     if val:
         right.legend()

@@ -9,7 +9,7 @@ import torch
 
 from flex2anim.data.dataset import collate, worker_init_fn
 from flex2anim.training.config import TrainConfig
-from flex2anim.training.datasets import check_split, load_clips, training_dataset, validation_sets
+from flex2anim.training.datasets import check_split, load_sources, training_dataset, validation_sets
 from flex2anim.training.distributed import barrier, init_distributed, shutdown_distributed
 from flex2anim.training.trainer import TrainResult, fit
 
@@ -28,10 +28,10 @@ def run_training(
             torch.set_num_threads(config.threads)
         if not context.is_main:
             barrier(context)  # rank 0 fills the clip cache first
-        clips = load_clips(data_folders, workers=1, progress=progress and context.is_main)
+        clips = load_sources(data_folders, workers=1, progress=progress and context.is_main)
         if context.is_main:
             barrier(context)
-        check_split(clips, config.val_fraction, ", ".join(map(str, data_folders)))
+        check_split(clips, config, ", ".join(map(str, data_folders)))
         dataset = training_dataset(clips, config, rank=context.rank)
         val_sets = validation_sets(clips, config) if context.is_main else {}
         return fit(

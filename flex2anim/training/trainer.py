@@ -7,7 +7,10 @@ Run folder layout (written by rank 0 only, every file atomically):
   ``log_every`` steps and ``split: "val"`` (MPJPE in mm) at every epoch end;
 * ``checkpoint.pt`` - the full training state (weights, optimisers, step, RNG), weights-only;
 * ``model_last.pt`` / ``model_best.pt`` - model files (:func:`flex2anim.model.save_model`), the
-  best by validation MPJPE on noisy 2D;
+  best by validation MPJPE on noisy 2D (4 views; the mean over the sources when there are
+  several), with the training frame rate ``fps`` and that validation record in the metadata;
+  a run started from ``init_from`` validates those weights first (step 0), so ``model_best.pt``
+  only changes when training beats them;
 * ``learning_curve.png``.
 
 Learning rate: linear warm-up over ``warmup_steps``, then cosine decay to ``min_lr_factor * lr``;
@@ -34,7 +37,7 @@ from tqdm import tqdm
 
 from flex2anim.atomic import atomic_write
 from flex2anim.errors import InputError
-from flex2anim.model.checkpoint import save_model
+from flex2anim.model.checkpoint import read_model_file, save_model
 from flex2anim.model.discriminator import RotationDiscriminator
 from flex2anim.model.losses import (
     acceleration_error_sums,
@@ -133,6 +136,19 @@ class Trainer:
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp_dtype == torch.float16)
         self.state = TrainState()
         self.records: list[dict] = []
+        self.best_record: dict = {}
+
+    def initialise_from(self, path: str | Path) -> None:
+        """Load the generator's weights from a model file (the architecture must match).
+
+        Raises:
+            InputError: an unreadable file or weights of another architecture.
+        """
+        _, weights, _ = read_model_file(path)
+        try:
+            _unwrap(self.generator).load_state_dict(weights)
+        except RuntimeError as error:
+            raise InputError(f"weights do not fit this run's model config: {error}", path) from error
 
     # ----------------------------------------------------------------- steps
     def set_learning_rates(self, time_fraction: float) -> float:
@@ -192,12 +208,18 @@ class Trainer:
         return {"mpjpe": sums[0] / max(sums[1], 1), "accel": sums[2] / max(sums[3], 1)}
 
     def validate(self, val_sets: dict[str, Sequence[Batch]]) -> dict:
-        """A validation record ``{"split": "val", "mpjpe_<name>": mm, "accel_<name>": mm/frame^2}``."""
+        """A validation record ``{"split": "val", "mpjpe_<name>": mm, "accel_<name>": mm/frame^2}``;
+        with per-source sets (``<source>_clean``, ``<source>_noisy``) also ``mpjpe_clean`` and
+        ``mpjpe_noisy``, their means over the sources."""
         record: dict = {"split": "val", "step": self.state.step, "epoch": self.state.epoch}
         for name, batches in val_sets.items():
             metrics = self.evaluate(batches)
             record[f"mpjpe_{name}"] = round(float(metrics["mpjpe"]), 3)
             record[f"accel_{name}"] = round(float(metrics["accel"]), 4)
+        for kind in ("clean", "noisy"):
+            values = [v for k, v in record.items() if k.startswith("mpjpe_") and k.endswith(f"_{kind}")]
+            if f"mpjpe_{kind}" not in record and values:
+                record[f"mpjpe_{kind}"] = round(float(np.mean(values)), 3)
         return record
 
     # ----------------------------------------------------------- checkpoints
@@ -258,7 +280,9 @@ class Trainer:
             "step": self.state.step,
             "epoch": self.state.epoch,
             "train_seconds": round(self.state.elapsed, 1),
+            "fps": self.config.fps,
             "best_val_mpjpe_noisy_mm": _json_float(self.state.best_mpjpe),
+            "best_validation": self.best_record,
             "train_config": self.config.to_dict(),
         }
 
@@ -335,13 +359,19 @@ def fit(
             from flex2anim.training.curves import read_metrics
 
             trainer.records = [r for r in read_metrics(metrics_path) if r.get("step", 0) <= trainer.state.step]
+            trainer.best_record = next((r for r in trainer.records if r.get("split") == "val"
+                                        and r.get("mpjpe_noisy") == trainer.state.best_mpjpe), {})
     elif checkpoint_path.exists():
         raise InputError("the run folder already has a checkpoint; pass --resume or choose another --out", run_dir)
+    elif config.init_from:
+        trainer.initialise_from(config.init_from)
     if context.is_main:
         with atomic_write(run_dir / "config.json", "w") as handle:
             json.dump(config.to_dict(), handle, indent=2)
 
     state = trainer.state
+    if config.init_from and not resume:
+        _keep_if_best(trainer, val_sets)  # the starting weights' figures, step 0
     start_time = time.monotonic()
     elapsed_before = state.elapsed
     last_checkpoint = start_time
@@ -394,17 +424,24 @@ def fit(
     return TrainResult(state.step, state.epoch, state.elapsed, state.best_mpjpe, last, context.rank)
 
 
+def _keep_if_best(trainer: Trainer, val_sets: dict[str, Sequence[Batch]]) -> None:
+    """Validate and write ``model_best.pt`` when the score improves (rank 0 only)."""
+    if not trainer.context.is_main or not val_sets:
+        return
+    record = trainer.validate(val_sets)
+    record["time"] = round(trainer.state.elapsed, 1)
+    trainer.records.append(record)
+    score = record.get("mpjpe_noisy", next((v for k, v in record.items() if k.startswith("mpjpe_")), math.inf))
+    if score < trainer.state.best_mpjpe:
+        trainer.state.best_mpjpe = score
+        trainer.best_record = record
+        save_model(trainer.run_dir / "model_best.pt", _unwrap(trainer.generator), trainer.model_metadata())
+
+
 def _end_of_epoch(trainer: Trainer, val_sets: dict[str, Sequence[Batch]]) -> None:
     """Validate, keep the best model, checkpoint and plot (rank 0), then wait for all ranks."""
     if trainer.context.is_main:
-        record = trainer.validate(val_sets) if val_sets else {}
-        if record:
-            record["time"] = round(trainer.state.elapsed, 1)
-            trainer.records.append(record)
-            score = record.get("mpjpe_noisy", next((v for k, v in record.items() if k.startswith("mpjpe_")), math.inf))
-            if score < trainer.state.best_mpjpe:
-                trainer.state.best_mpjpe = score
-                save_model(trainer.run_dir / "model_best.pt", _unwrap(trainer.generator), trainer.model_metadata())
+        _keep_if_best(trainer, val_sets)
         trainer.save_checkpoint()
         plot_learning_curve(trainer.run_dir / "metrics.jsonl", trainer.run_dir / "learning_curve.png")
     barrier(trainer.context)
