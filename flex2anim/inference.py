@@ -36,6 +36,7 @@ from flex2anim.errors import InputError
 from flex2anim.motion import CameraTracks, Motion
 from flex2anim.normalize import DEFAULT_FOCAL, model_inputs, pixels_to_image_units
 from flex2anim.refine import NetworkAnswer, Refinement, RefineOptions, refine
+from flex2anim.resample import resample_outputs, to_model_rate
 from flex2anim.rotations import matrix_to_quat, quat_make_continuous
 from flex2anim.skeleton import FOOT_JOINTS, INPUT_JOINT_NAMES, NUM_BONES, NUM_JOINTS, Skeleton
 from flex2anim.world import (
@@ -344,6 +345,7 @@ def network_answer(
     focal: float | Sequence[float] | np.ndarray = DEFAULT_FOCAL,
     device: torch.device | str = "cpu",
     progress: Callable[[int], None] | None = None,
+    fps: float | None = None,
 ) -> NetworkAnswer:
     """The network on pixel keypoints, unreliable frames repaired, per-view roots in metres.
 
@@ -354,13 +356,23 @@ def network_answer(
         focal: focal length(s) in image units for the per-view root depths.
         device: where the network runs.
         progress: called with frames done (see :func:`predict`).
+        fps: the clip's frame rate: the network sees it resampled to ``model.fps``, its training
+            rate, and its outputs come back (``flex2anim.resample``); ``None``: as it is.
     """
     joints = np.asarray(joints, dtype=np.float64)
     confidences = np.nan_to_num(joints[..., 2])
     # One view at a time (views are normalised independently): bounds the float64 temporaries.
     inputs = np.stack([model_inputs(joints[k], widths[k], heights[k]) for k in range(len(joints))])
     view_mask = confidences.reshape(len(joints), -1).max(axis=1) > 0
-    prediction = predict(model, inputs, view_mask, confidences.mean(axis=(0, 2)), device=device, progress=progress)
+    rate = None if fps is None else float(getattr(model, "fps", fps))
+    net_joints, back = (joints, None) if rate is None else to_model_rate(joints, fps, rate)
+    net_inputs = inputs if back is None else np.stack([model_inputs(net_joints[k], widths[k], heights[k]) for k in range(len(joints))])
+    prediction = predict(
+        model, net_inputs, view_mask, np.nan_to_num(net_joints[..., 2]).mean(axis=(0, 2)), device=device,
+        progress=progress if back is None or progress is None else lambda done: progress(round(done * fps / rate)),
+    )
+    if back is not None:
+        prediction = replace(prediction, **resample_outputs(prediction, back))
     reliable = reliable_frames(confidences, prediction.root_depth)
     prediction = repair_prediction(prediction, reliable)
     positions = camera_root_positions(pelvis_image_units(inputs, reliable), prediction.root_depth, focal)
@@ -464,7 +476,7 @@ def reconstruct_joints(
         joints: ``(K, T, 19, 3)`` pixel ``x, y`` and confidence, ``skeleton.INPUT_JOINT_NAMES`` order.
         widths, heights: ``(K,)`` image sizes in pixels.
         view_names: ``K`` names.
-        fps: frame rate.
+        fps: frame rate (the network sees the clip resampled to ``model.fps``, its training rate).
         options: see :class:`RunOptions`.
         device: where the network runs.
         progress: called with frames done (see :func:`predict`; the refinement reports as many again).
@@ -474,7 +486,7 @@ def reconstruct_joints(
     joints = np.asarray(joints, dtype=np.float64)
     widths, heights = np.asarray(widths, dtype=np.float64), np.asarray(heights, dtype=np.float64)
     reference = reference_view_index(tuple(view_names), np.nan_to_num(joints[..., 2]), options.reference_view)
-    answer = network_answer(model, joints, widths, heights, options.focal, device=device, progress=progress)
+    answer = network_answer(model, joints, widths, heights, options.focal, device=device, progress=progress, fps=fps)
     refinement = None
     if options.refine is not None and len(view_names) >= MIN_REFINE_VIEWS:
         refinement = refine(

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from flex2anim.data.augment import interpolate_quats, leg_height, mirror_motion, random_bone_lengths, rest_height
+from flex2anim.data.augment import leg_height, mirror_motion, random_bone_lengths, rest_height
 from flex2anim.data.cameras import look_at, sample_camera
 from flex2anim.data.clips import clip_split, split_clips, synthetic_clip
 from flex2anim.data.dataset import FlexDataset, collate, make_validation_batches
@@ -12,6 +12,7 @@ from flex2anim.data.projection import camera_to_pixels, world_to_camera
 from flex2anim.data.sample import SampleConfig, make_sample
 from flex2anim.kinematics import skeleton_points
 from flex2anim.normalize import model_inputs
+from flex2anim.resample import interpolate_quats
 from flex2anim.rotations import quat_to_matrix
 from flex2anim.skeleton import BONE_NAMES, POINT_MIRROR, Skeleton
 

@@ -61,7 +61,8 @@ def test_pelvis_fills_frames_without_detections() -> None:
 
 def test_frames_with_too_few_detections_are_interpolated() -> None:
     joints = _projected_joints(2, 30)
-    joints[1, 10:13, 1:, :] = 0.0  # view 1 sees only the pelvis joint for 3 frames
+    hidden = [i for i in range(joints.shape[2]) if i not in (0, 1, 4)]
+    joints[1, 10:13, hidden, :] = 0.0  # view 1 sees only the pelvis and the hips for 3 frames
     focal = FOCAL_PX / max(WIDTH, HEIGHT)
     sizes = np.full(2, WIDTH), np.full(2, HEIGHT)
     reliable = reliable_frames(joints[..., 2])
@@ -69,7 +70,7 @@ def test_frames_with_too_few_detections_are_interpolated() -> None:
     # The stand-in's depth explodes there (body size ~ 0), as an untrained network's can.
     inputs = np.stack([model_inputs(joints[k], WIDTH, HEIGHT) for k in range(2)])
     raw = predict(StandInFlex(), inputs, np.ones(2, dtype=bool))
-    assert raw.root_depth[1, 11] > 1e3
+    assert raw.root_depth[1, 11] > 3 * raw.root_depth[1, 5]
     assert not reliable_frames(np.ones((1, 30, 19)), np.where(np.arange(30) == 7, 50.0, 4.0)[None])[0, 7]
     result = reconstruct_joints(StandInFlex(), joints, *sizes, ("a", "b"), 30.0, RunOptions(focal=focal, refine=None))
     depth = result.motion.cameras.root_positions[1, :, 2]

@@ -87,33 +87,6 @@ def resample_indices(num_frames: int, source_fps: float, target_fps: float, wind
     return np.clip(times, 0.0, num_frames - 1)
 
 
-def interpolate_quats(quats: np.ndarray, indices: np.ndarray) -> np.ndarray:
-    """Slerp ``(N, J, 4)`` unit XYZW quaternions at ``(T,)`` fractional frame indices -> ``(T, J, 4)``
-    (shortest arc; numpy, as this runs for every training sample)."""
-    low = np.floor(indices).astype(np.int64)
-    high = np.minimum(low + 1, quats.shape[0] - 1)
-    alpha = (indices - low)[:, None, None]
-    q0, q1 = quats[low], quats[high]
-    dot = (q0 * q1).sum(-1, keepdims=True)
-    q1 = np.where(dot < 0, -q1, q1)
-    angle = np.arccos(np.clip(np.abs(dot), 0.0, 1.0))
-    sin = np.sin(angle)
-    near = sin < 1e-6
-    safe = np.where(near, 1.0, sin)
-    w0 = np.where(near, 1.0 - alpha, np.sin((1.0 - alpha) * angle) / safe)
-    w1 = np.where(near, alpha, np.sin(alpha * angle) / safe)
-    out = w0 * q0 + w1 * q1
-    return out / np.linalg.norm(out, axis=-1, keepdims=True)
-
-
-def interpolate_linear(values: np.ndarray, indices: np.ndarray) -> np.ndarray:
-    """Linear interpolation of ``(N, ...)`` values at ``(T,)`` fractional frame indices."""
-    low = np.floor(indices).astype(np.int64)
-    high = np.minimum(low + 1, values.shape[0] - 1)
-    alpha = (indices - low).reshape((-1,) + (1,) * (values.ndim - 1))
-    return values[low] * (1.0 - alpha) + values[high] * alpha
-
-
 def mirror_motion(rotations: np.ndarray, root_positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Mirror a motion through the world plane ``x = 0`` (the character's left becomes right).
 

@@ -27,8 +27,6 @@ import numpy as np
 
 from flex2anim.data.augment import (
     BoneLengthConfig,
-    interpolate_linear,
-    interpolate_quats,
     leg_height,
     mirror_motion,
     random_bone_lengths,
@@ -42,6 +40,7 @@ from flex2anim.data.noise import NoiseConfig, detector_keypoints, self_occluded
 from flex2anim.data.projection import camera_to_pixels, in_front, world_to_camera
 from flex2anim.kinematics import skeleton_points
 from flex2anim.normalize import model_inputs
+from flex2anim.resample import interpolate_linear, interpolate_quats
 from flex2anim.rotations import quat_multiply, quat_to_matrix
 from flex2anim.skeleton import INPUT_INDICES, Skeleton
 

@@ -176,17 +176,26 @@ def _limb_reference(trc: TrcMarkers) -> np.ndarray:
     return trc.positions[:, index] @ CALIBRATION_FROM_TRC.T
 
 
-def flex_limb_points(model: torch.nn.Module, joints: np.ndarray, widths: np.ndarray, heights: np.ndarray) -> np.ndarray:
+def flex_limb_points(
+    model: torch.nn.Module, joints: np.ndarray, widths: np.ndarray, heights: np.ndarray, fps: float
+) -> np.ndarray:
     """``(K, T, 12, 3)`` root-relative camera-frame limb joints predicted by the model from
-    ``(K, T, 19, 3)`` pixel keypoints (no calibration involved)."""
+    ``(K, T, 19, 3)`` pixel keypoints at ``fps`` (no calibration involved; the network runs at
+    its training rate, ``flex2anim.resample``)."""
+    from dataclasses import replace
+
     from flex2anim.inference import predict
     from flex2anim.model import rotations_to_points
     from flex2anim.normalize import model_inputs
+    from flex2anim.resample import resample_outputs, to_model_rate
 
-    inputs = model_inputs(joints, widths, heights)
     view_mask = np.nan_to_num(joints[..., 2]).reshape(len(joints), -1).max(1) > 0
+    net_joints, back = to_model_rate(joints, fps, float(getattr(model, "fps", fps)))
+    inputs = model_inputs(net_joints, widths, heights)
     device = next(model.parameters()).device
-    raw = predict(model, inputs, view_mask, np.nan_to_num(joints[..., 2]).mean(axis=(0, 2)), device=device)
+    raw = predict(model, inputs, view_mask, np.nan_to_num(net_joints[..., 2]).mean(axis=(0, 2)), device=device)
+    if back is not None:
+        raw = replace(raw, **resample_outputs(raw, back))
     points = rotations_to_points(
         torch.as_tensor(raw.local_rotations[None]), torch.as_tensor(raw.root_rotations[None]),
         torch.as_tensor(raw.bone_lengths[None]),
@@ -205,7 +214,7 @@ def flex_refined_limb_points(
     from flex2anim.refine import body_points, refine
 
     device = next(model.parameters()).device
-    answer = network_answer(model, joints, widths, heights, DEFAULT_FOCAL, device=device)
+    answer = network_answer(model, joints, widths, heights, DEFAULT_FOCAL, device=device, fps=fps)
     result = refine(answer, image_unit_keypoints(joints, widths, heights), np.maximum(widths, heights), fps,
                     np.full(len(joints), DEFAULT_FOCAL), 0, options)
     with torch.no_grad():
@@ -247,7 +256,7 @@ def evaluate_trial(
         if model is not None:
             for k in view_counts:
                 if k <= len(joints):
-                    pred = flex_limb_points(model, joints[:k], widths[:k], heights[:k])
+                    pred = flex_limb_points(model, joints[:k], widths[:k], heights[:k], clip.fps)
                     rows.append(RealRow(trial.name, detections, "FLEX", k, *_scores(pred, None, ref, calibration, k), frames))
         world = triangulate(joints[..., :2], joints[..., 2], calibration.projections()[:, None])[:, _LIMB_INPUT]
         rows.append(RealRow(trial.name, detections, "DLT, real calibration", len(joints), *_scores(None, world, ref, calibration, len(joints)), frames))

@@ -69,9 +69,11 @@ def read_model_file(path: str | Path) -> tuple[ModelConfig, dict[str, torch.Tens
 
 
 def load_model(path: str | Path | None = None, device: str | torch.device = "cpu") -> FlexNet:
-    """A :class:`FlexNet` in eval mode from a model file (``None``: the shipped default model)."""
-    config, state, _ = read_model_file(default_model_path() if path is None else path)
+    """A :class:`FlexNet` in eval mode from a model file (``None``: the shipped default model), its
+    ``fps`` attribute set to the training frame rate from the metadata (``FlexNet.fps``, 30, when absent: the shipped model)."""
+    config, state, metadata = read_model_file(default_model_path() if path is None else path)
     model = FlexNet(config)
+    model.fps = float(metadata.get("fps", FlexNet.fps))
     try:
         model.load_state_dict(state)
     except RuntimeError as error:

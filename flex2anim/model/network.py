@@ -101,6 +101,9 @@ class FlexNet(nn.Module):
     :class:`flex2anim.model.discriminator.RotationDiscriminator`, outside this module.
     """
 
+    #: The frame rate the network was trained at (set from the model file by ``load_model``).
+    fps: float = 30.0
+
     def __init__(self, config: ModelConfig | None = None) -> None:
         super().__init__()
         self.config = config or ModelConfig()
