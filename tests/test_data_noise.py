@@ -148,3 +148,33 @@ def test_hidden_joints_are_worse():
     assert np.nanmedian(np.abs(error[:, :, wrist])) > 1.5 * np.nanmedian(np.abs(error[:, :, other]))
     assert keypoints[..., wrist, 2][present[..., wrist]].mean() < 0.8 * keypoints[..., other, 2][present[..., other]].mean()
     assert (~present[..., wrist]).mean() > (~present[..., other]).mean() + 0.1
+
+
+def test_confidence_tracks_the_error_per_joint_and_per_view():
+    """Without swaps (confident by design), confidence and error correlate strongly, per joint
+    and per view; the noise model before issue 16 gave -0.41 and -0.18 on this very test."""
+    pixels = _body(400.0, views=200, frames=40)
+    keypoints = detector_keypoints(np.random.default_rng(7), pixels, np.ones(pixels.shape[:3], bool),
+                                   _IMAGE.repeat(200, 0), 1.0, replace(NoiseConfig(), swap_rate=0.0))
+    present = keypoints[..., 2] > 0
+    error = np.linalg.norm(keypoints[..., :2] - pixels, axis=-1) / 400.0
+    confidence, error = np.where(present, keypoints[..., 2], np.nan), np.where(present, error, np.nan)
+    assert np.corrcoef(confidence[present], error[present])[0, 1] < -0.5
+    per_view = np.corrcoef(np.nanmean(confidence, axis=(1, 2)), np.nanmean(error, axis=(1, 2)))[0, 1]
+    assert per_view < -0.6
+
+
+def test_hidden_joints_are_pulled_towards_their_other_side():
+    pixels = _body(400.0, views=64, frames=10)
+    hidden = np.zeros(pixels.shape[:3], dtype=bool)
+    wrist = INPUT_JOINT_NAMES.index("left_wrist")
+    hidden[:, :, wrist] = True
+    config = replace(_CLEAN, jitter=1e-4, occluded_drop_rate=0.0)
+    keypoints = detector_keypoints(np.random.default_rng(8), pixels, np.ones(pixels.shape[:3], bool),
+                                   _IMAGE.repeat(64, 0), 1.0, config, hidden)
+    other = pixels[:, :, INPUT_MIRROR[wrist]]
+    towards = np.einsum("ktd,ktd->kt", keypoints[:, :, wrist, :2] - pixels[:, :, wrist], other - pixels[:, :, wrist])
+    fraction = towards / np.sum((other - pixels[:, :, wrist]) ** 2, axis=-1)
+    assert np.all(fraction > -0.01) and np.all(fraction < 0.61) and fraction.mean() > 0.2
+    # Structured and low-confidence: well below the visible joints' confidence.
+    assert keypoints[:, :, wrist, 2].mean() < 0.6 * np.delete(keypoints[..., 2], wrist, axis=2).mean()

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from flex2anim.data.augment import leg_height, mirror_motion, random_bone_lengths, rest_height
-from flex2anim.data.cameras import look_at, sample_camera
+from flex2anim.data.cameras import look_at, roll_views, sample_camera
 from flex2anim.data.clips import clip_split, split_clips, synthetic_clip
 from flex2anim.data.dataset import FlexDataset, collate, make_validation_batches
 from flex2anim.data.projection import camera_to_pixels, world_to_camera
@@ -174,3 +174,61 @@ def test_resampling_keeps_real_time_speed(fps):
     scale = leg_height(sample["bone_lengths"]) / leg_height(clip.bone_lengths)
     moved = np.linalg.norm(np.diff(sample["root_world"][:, [0, 2]], axis=0), axis=-1).mean() * fps
     np.testing.assert_allclose(moved, speed * scale, rtol=1e-3)
+
+
+def test_roll_augmentation_is_exact():
+    rng = np.random.default_rng(11)
+    views, frames = 3, 4
+    world = rng.normal(size=(frames, 26, 3)) * 0.5 + [0.0, 1.0, 0.0]
+    centres = np.broadcast_to(np.array([[0.0, 1.5, -4.0], [4.0, 0.3, 0.0], [-2.0, 4.5, 2.0]])[:, None], (views, frames, 3))
+    rotations = look_at(centres, np.broadcast_to([0.0, 1.0, 0.0], centres.shape))
+    focal = np.full((views, frames), 900.0)
+    principal = np.array([[960.0, 540.0], [500.0, 700.0], [640.0, 360.0]])
+    points = world_to_camera(world, rotations, centres)
+    pixels = camera_to_pixels(points, focal, principal)
+    angles = np.radians([45.0, -30.0, 13.4])
+    rolled_px, rolled_points, rolled_rot = roll_views(angles, pixels, principal, points, rotations)
+    # Projecting the rotated 3D gives the rotated 2D, and the rotated cameras see the rotated 3D.
+    np.testing.assert_allclose(camera_to_pixels(rolled_points, focal, principal), rolled_px, atol=1e-9)
+    np.testing.assert_allclose(world_to_camera(world, rolled_rot, centres), rolled_points, atol=1e-12)
+    # The 2D turned about the principal point by the angle (distances to it kept).
+    before = np.linalg.norm(pixels - principal[:, None, None], axis=-1)
+    np.testing.assert_allclose(np.linalg.norm(rolled_px - principal[:, None, None], axis=-1), before, atol=1e-9)
+    turn = np.angle((rolled_px - principal[:, None, None]) @ [1, 1j]) - np.angle((pixels - principal[:, None, None]) @ [1, 1j])
+    np.testing.assert_allclose(np.angle(np.exp(1j * turn)), np.broadcast_to(angles[:, None, None], turn.shape), atol=1e-9)
+
+
+def test_samples_cover_wide_rolls_focals_heights_and_rigs(clips):
+    rolls, focals, heights = [], [], []
+    config = SampleConfig(window=8, views=4, rig_prob=0.5)
+    rig_spreads = []
+    for seed in range(60):
+        sample = make_sample(clips[seed % len(clips)], np.random.default_rng(seed), config)
+        rot = sample["camera_rotations"][:, 0]
+        # Roll: the camera x axis's angle above the horizontal plane.
+        rolls.extend(np.degrees(np.arcsin(np.clip(rot[:, 1, 0], -1, 1))))
+        focals.extend(sample["focal_px"][:, 0] / sample["image_size"].max(axis=1))
+        heights.extend(sample["camera_centres"][:, 0, 1])
+        centres = sample["camera_centres"]
+        if np.allclose(centres, centres[:, :1]):  # all static: maybe a rig
+            azimuth = np.sort(np.arctan2(centres[:, 0, 0], centres[:, 0, 2]))
+            gaps = np.diff(np.concatenate([azimuth, azimuth[:1] + 2 * np.pi]))
+            rig_spreads.append(gaps.min())
+    rolls = np.abs(rolls)
+    assert rolls.max() < 46.0 and np.mean(rolls > 20.0) > 0.15
+    assert 0.45 - 1e-6 <= min(focals) and max(focals) <= 1.3 + 1e-6 and np.ptp(focals) > 0.5
+    assert min(heights) < 0.5 and max(heights) > 3.0
+    # Rigs spread their cameras around the subject (gaps of at least 0.3 x 90 degrees).
+    assert rig_spreads and max(rig_spreads) > 0.3 * np.pi / 2
+
+
+def test_source_balanced_sampling(clips):
+    labels = ["big"] * 10 + ["small"] * 2
+    dataset = FlexDataset(clips, split="all", window=8, views=1, epoch_length=400, sources=labels)
+    names = {id(c): label for c, label in zip(clips, labels)}
+    # Sample i draws its clip from the dataset's own distribution: count by source.
+    drawn = [names[id(dataset.clips[int(np.searchsorted(dataset._cumulative, np.random.default_rng([0, 0, i]).random()))])]
+             for i in range(400)]
+    assert 0.4 < drawn.count("small") / 400 < 0.6
+    with pytest.raises(ValueError):
+        FlexDataset(clips, split="all", sources=labels[:3])

@@ -8,8 +8,9 @@ import torch
 from flex2anim.errors import InputError
 from flex2anim.model import FlexNet, ModelConfig, default_model_path, load_model, model_metadata, save_model
 from flex2anim.model.checkpoint import read_model_file
+from flex2anim.model.network import CONFIDENCE_CHANNELS
 from flex2anim.normalize import INPUT_CHANNELS
-from flex2anim.skeleton import NUM_BONES, NUM_JOINTS, POINT_NAMES
+from flex2anim.skeleton import NUM_BONES, NUM_INPUT_JOINTS, NUM_JOINTS, POINT_NAMES
 
 TINY = ModelConfig(channels=32, encoder_channels=32, skeleton_channels=16, heads=2, fusion_blocks=1, encoder_blocks=2, view_blocks=1)
 
@@ -136,3 +137,65 @@ def test_shipped_model_loads_and_runs() -> None:
     assert out.local_rotations.shape == (1, 5, NUM_JOINTS, 3, 3)
     assert model_metadata()["step"] > 0
     assert default_model_path().stat().st_size < 40 * 2**20
+
+
+def _frame_mask_model(fusion: str) -> FlexNet:
+    torch.manual_seed(0)
+    model = FlexNet(ModelConfig(**{**TINY.to_dict(), "fusion": fusion, "frame_mask": True})).eval()
+    with torch.no_grad():
+        for module in (model.rotation_encoder.rotations, model.root_encoder.rotation, model.root_encoder.depth):
+            module.weight.normal_(0.0, 0.1)
+    return model
+
+
+@pytest.mark.parametrize("fusion", ["attention", "conv", "mono"])
+def test_a_view_that_saw_nothing_does_not_affect_those_frames(fusion: str) -> None:
+    model = _frame_mask_model(fusion)
+    reach = model.receptive_field
+    frames, t = 4 * reach + 8, 2 * reach + 4
+    inputs = torch.randn(1, 3, frames, INPUT_CHANNELS, generator=torch.Generator().manual_seed(2))
+    inputs[..., CONFIDENCE_CHANNELS] = torch.rand(1, 3, frames, NUM_INPUT_JOINTS, generator=torch.Generator().manual_seed(3))
+    inputs[0, 1, t - reach:t + reach + 1, :INPUT_CHANNELS - 3] = 0.0  # view 1: no detection near t
+    with_view = model(inputs, torch.ones(1, 3, dtype=torch.bool))
+    without = model(inputs[:, [0, 2]], torch.ones(1, 2, dtype=torch.bool))
+    for name in ("local_rotations", "contacts"):
+        assert torch.allclose(getattr(with_view, name)[:, t], getattr(without, name)[:, t], atol=1e-5), name
+    assert torch.allclose(with_view.root_depth[:, [0, 2], t], without.root_depth[:, :, t], atol=1e-5)
+    # Elsewhere view 1 still counts, and without the option it counts at t as well.
+    assert not torch.allclose(with_view.local_rotations[:, 1], without.local_rotations[:, 1], atol=1e-4)
+    old = FlexNet(ModelConfig(**{**TINY.to_dict(), "fusion": fusion})).eval()
+    old.load_state_dict(model.state_dict())
+    old_with, old_without = old(inputs, torch.ones(1, 3, dtype=torch.bool)), old(inputs[:, [0, 2]], torch.ones(1, 2, dtype=torch.bool))
+    assert not torch.allclose(old_with.local_rotations[:, t], old_without.local_rotations[:, t], atol=1e-4)
+
+
+def test_frames_no_view_saw_keep_the_clip_mask() -> None:
+    model = _frame_mask_model("attention")
+    inputs = _inputs(batch=1, views=2, frames=9)
+    inputs[0, :, 4, :INPUT_CHANNELS - 3] = 0.0  # nobody sees frame 4
+    out = model(inputs, torch.ones(1, 2, dtype=torch.bool))
+    assert torch.isfinite(out.local_rotations).all() and torch.isfinite(out.root_depth).all()
+
+
+def test_shipped_model_outputs_are_unchanged() -> None:
+    """Outputs of the shipped model saved by the code before issue 16 (commit 9cee518) on fixed
+    inputs (one view sees nothing for 4 frames): old model files keep their behaviour."""
+    from pathlib import Path
+
+    import numpy as np
+
+    saved = np.load(Path(__file__).parent / "fixtures" / "shipped_model_outputs.npz")
+    model = load_model()
+    assert model.config.frame_mask is False and model.fps == 30.0
+    with torch.no_grad():
+        out = model(torch.as_tensor(saved["inputs"]), torch.ones(saved["inputs"].shape[:2], dtype=torch.bool))
+    for name in ("local_rotations", "root_rotations", "root_depth", "bone_lengths", "contacts"):
+        np.testing.assert_allclose(getattr(out, name).numpy(), saved[name], atol=1e-5, err_msg=name)
+
+
+def test_model_files_carry_the_training_rate(tmp_path) -> None:
+    model = _model()
+    save_model(tmp_path / "m.pt", model, {"fps": 25.0})
+    assert load_model(tmp_path / "m.pt").fps == 25.0
+    save_model(tmp_path / "old.pt", model, {})
+    assert load_model(tmp_path / "old.pt").fps == 30.0

@@ -120,3 +120,36 @@ def test_too_few_clips_for_a_validation_split_is_a_one_line_error(tmp_path, caps
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "3 clips give 3 training and 0 validation clips" in err[0] and "about 40" in err[0]
     assert not (tmp_path / "run").exists()
+
+
+def test_sources_hold_out_subjects_and_validate_per_source(tmp_path, clip_file, straight_run) -> None:
+    """Two sources (named after their files), one with a subject hold-out pattern; a fine-tuning
+    run from a model file validates those weights at step 0 and keeps them as the best so far."""
+    from flex2anim.data.clips import load_clip_file
+    from flex2anim.training.config import TrainConfig
+    from flex2anim.training.datasets import load_sources, split_source, training_dataset
+
+    other = tmp_path / "beta.npz"
+    other.write_bytes(open(clip_file, "rb").read())
+    sources = load_sources([clip_file, str(other)], progress=False)
+    assert list(sources) == ["clips", "beta"]
+    config = TrainConfig(val_holdout={"beta": ["^clip[01]$"]}, window=8)
+    train, held = split_source("beta", sources["beta"], config)
+    assert sorted(c.name for c in held) == ["clip0", "clip1"] and len(train) == len(load_clip_file(clip_file)) - 2
+    assert set(training_dataset(sources, config).sources) == {"clips", "beta"}
+
+    run = tmp_path / "tuned"
+    _train(clip_file, run, "--data", str(other), "--set", 'val_holdout.beta=["^clip[01]$"]',
+           "--init-from", str(straight_run / "model_best.pt"), "--epochs", "1")
+    val = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines() if '"val"' in line]
+    assert [r["step"] for r in val] == [0, 2]
+    for key in ("mpjpe_clips_noisy", "mpjpe_beta_noisy", "mpjpe_beta_clean", "mpjpe_beta_noisy_1view"):
+        assert val[0][key] > 0
+    assert val[0]["mpjpe_noisy"] == pytest.approx((val[0]["mpjpe_clips_noisy"] + val[0]["mpjpe_beta_noisy"]) / 2, abs=1e-3)
+    from flex2anim.model import model_metadata
+
+    best = model_metadata(run / "model_best.pt")
+    assert best["fps"] == 30.0 and best["best_validation"]["mpjpe_noisy"] == min(r["mpjpe_noisy"] for r in val)
+    with pytest.raises(SystemExit) as exit_info:  # weights of another architecture: one-line error
+        _train(clip_file, tmp_path / "bad", "--set", "model.channels=32", "--init-from", str(straight_run / "model_best.pt"))
+    assert exit_info.value.code == 2

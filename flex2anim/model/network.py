@@ -125,7 +125,7 @@ class FlexNet(nn.Module):
         x = inputs.masked_fill(~view_mask[:, :, None, None], 0.0).transpose(2, 3)
         mask = view_mask
         if self.config.frame_mask:
-            mask = frame_view_mask(view_mask, x[:, :, CONFIDENCE_CHANNELS].sum(2) > 0)
+            mask = frame_view_mask(view_mask, (x[:, :, CONFIDENCE_CHANNELS] > 0).any(2))
         q_view, q_pooled = self.fuse_q(x, mask)
         s_view, s_pooled = self.fuse_s(x, mask)
 
