@@ -12,7 +12,7 @@ fixed place, following the subject with a lag), ``dolly`` (moves along a straigh
 tracking), ``zoom`` (fixed pose, smooth focal change) or ``handheld`` (fixed aim with small
 smooth rotation and position shake).  Orbit, track and dolly cameras may also zoom and shake.
 Every camera has a small constant roll and aims slightly off the subject; large rolls (up to
-+-45 degrees) are added afterwards as an exact in-plane rotation (:func:`roll_matrices`, used by
++-45 degrees) are added afterwards as an exact in-plane rotation (:func:`roll_views`, used by
 ``flex2anim.data.sample``).  :func:`rig_azimuths` spreads a static rig's cameras around the
 subject.
 """
