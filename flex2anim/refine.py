@@ -406,9 +406,22 @@ _RIGID_PAIRS: tuple[tuple[int, int, int], ...] = tuple(
     )
 )
 #: Spread of a rigid bone's length around its clip value in the calibration stage, metres.
-_RIGID_SIGMA = 0.01
+_RIGID_SIGMA = 0.002
 #: Spread of the free points around the network's body in the calibration stage, metres.
-_POINT_SIGMA = 0.25
+_POINT_SIGMA = 1.0
+
+
+_RIGID_BONES = sorted({b for _, _, b in _RIGID_PAIRS})
+
+
+def _rigid_log_corrections(corrections: torch.Tensor) -> torch.Tensor:
+    """``(NUM_BONES,)`` log-length corrections of the calibration stage: only the bones its joints
+    measure (:data:`_RIGID_PAIRS`) change, with their geometric mean kept (the scale stays the
+    network's: the other bones cannot make up for a shrinking limb)."""
+    mask = torch.zeros_like(corrections)
+    mask[_RIGID_BONES] = 1.0
+    rigid = corrections * mask
+    return (rigid - rigid.sum() / mask.sum()) * mask
 
 
 class _PointParameters(torch.nn.Module):
@@ -453,12 +466,13 @@ def _calibrated(problem: _Problem, options: RefineOptions, deadline: float | Non
         uv = project(world_to_camera(points[None], cam_rot, cam_pos), focal[:, None])
         squared = ((uv - problem.uv) ** 2).sum(-1)
         data = (problem.weight * geman_mcclure(squared, robust)).sum() / options.noise_px**2
-        lengths = problem.bones0 * torch.exp(params.bones - params.bones.mean())
+        lengths = problem.bones0 * torch.exp(_rigid_log_corrections(params.bones))
         span = (points[:, child] - points[:, parent]).norm(dim=-1)
         prior = ((span - lengths[bone]) ** 2).sum() / _RIGID_SIGMA**2
         prior = prior + (params.points**2).sum() / _POINT_SIGMA**2
+        # Smoothness; it would also shrink the whole scene (which the 2D cannot see), were it not for the tight bones.
         prior = prior + ((_second_difference(points, 0) * rate2) ** 2).sum() / options.acceleration_sigma**2
-        prior = prior + ((params.bones - params.bones.mean()) ** 2).sum() / options.bone_sigma**2
+        prior = prior + (_rigid_log_corrections(params.bones) ** 2).sum() / options.bone_sigma**2
         if not options.focal_fixed:
             prior = prior + (params.log_focal**2).sum() / options.focal_prior_sigma**2
         if problem.cam_rot0.shape[1] > 1 and bool(problem.moving.any()):
@@ -480,7 +494,7 @@ def _calibrated(problem: _Problem, options: RefineOptions, deadline: float | Non
         points = start + params.points
         root_rot, root_pos = _align_bodies(body[:, list(INPUT_INDICES)], points, problem.weight.sum(0))
         focal = problem.focal0 * torch.exp(params.log_focal)
-        bones = problem.bones0 * torch.exp(params.bones - params.bones.mean())
+        bones = problem.bones0 * torch.exp(_rigid_log_corrections(params.bones))
         local = _swing_to_points(problem.local0, bones, root_rot, root_pos, points)
     return replace(problem, cam_rot0=cam_rot, cam_pos0=cam_pos, focal0=focal, bones0=bones, root_rot0=root_rot,
                    root_pos0=root_pos, points=points, local0=local, global0=torch.as_tensor(root_frame_rotations(local.double().cpu().numpy()),
@@ -540,11 +554,16 @@ def _align_bodies(body: torch.Tensor, points: torch.Tensor, weight: torch.Tensor
 
 def _adam(params: _Parameters, names: Sequence[str], steps: int, loss_at: Callable[[float], torch.Tensor],
           learning_rate: float, deadline: float | None) -> None:
-    """``steps`` Adam steps on the named parameters of ``loss_at(fraction done)``."""
+    """``steps`` Adam steps on the named parameters of ``loss_at(fraction done)``; the step size is
+    constant for the first 70 % and falls linearly to 5 % of it by the end (Adam jitters at its step
+    size around a minimum)."""
     optimiser = torch.optim.Adam([getattr(params, n) for n in names], lr=learning_rate)
     for step in range(steps):
         if deadline is not None and time.perf_counter() > deadline:
             return
+        fraction = step / max(steps - 1, 1)
+        for group in optimiser.param_groups:
+            group["lr"] = learning_rate * (1.0 if fraction < 0.7 else 1.0 - 0.95 * (fraction - 0.7) / 0.3)
         optimiser.zero_grad(set_to_none=True)
         loss_at(step / max(steps - 1, 1)).backward()
         optimiser.step()

@@ -1,0 +1,164 @@
+"""The multi-view refinement on synthetic clips with known answers (exact 2D, known cameras)."""
+
+from __future__ import annotations
+
+import hashlib
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from flex2anim.evaluation.synthetic import synthetic_sample
+from flex2anim.inference import RunOptions, image_unit_keypoints, reconstruct_joints
+from flex2anim.refine import NetworkAnswer, RefineOptions, body_points, refine, rotvec_to_matrix
+from flex2anim.skeleton import INPUT_INDICES
+
+from _standin_flex import StandInFlex
+
+FRAMES = 24
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "pose2sim_balancing.json"
+#: Small budgets keep the tests fast; the benchmarks use the defaults.
+FAST = dict(iterations=200, calibration_iterations=600)
+
+
+def _truth(seed: int, views: int = 3) -> tuple[dict, NetworkAnswer, np.ndarray]:
+    sample = synthetic_sample(np.random.default_rng(seed), views, FRAMES)
+    size = sample["image_size"].astype(np.float64)
+    answer = NetworkAnswer(
+        local_rotations=sample["local_rotations"], bone_lengths=sample["bone_lengths"],
+        root_rotations=np.swapaxes(sample["camera_rotations"], -1, -2) @ sample["local_rotations"][None, :, 0],
+        root_positions=sample["root_camera"], contacts=np.zeros((FRAMES, 2)), reliable=np.ones((views, FRAMES), dtype=bool),
+    )
+    focal = sample["focal_px"][:, 0] / size.max(-1)
+    return sample, answer, focal
+
+
+def _perturbed(answer: NetworkAnswer, rng: np.random.Generator, degrees: float) -> NetworkAnswer:
+    """The answer with every rotation off by ``degrees`` (random axes), root positions off by 5 cm and
+    bone lengths off by 5 % (their geometric mean kept: the scale is the network's)."""
+    def turn(matrices: np.ndarray) -> np.ndarray:
+        noise = Rotation.from_rotvec(rng.normal(size=matrices.shape[:-2] + (3,)) * np.radians(degrees) / np.sqrt(3))
+        return matrices @ noise.as_matrix().reshape(matrices.shape)
+
+    bones = np.log(answer.bone_lengths) + rng.normal(0, 0.05, answer.bone_lengths.shape)
+    bones = np.exp(bones - bones.mean() + np.log(answer.bone_lengths).mean())
+    return NetworkAnswer(turn(answer.local_rotations), bones, turn(answer.root_rotations),
+                         answer.root_positions + rng.normal(0, 0.05, answer.root_positions.shape), answer.contacts,
+                         answer.reliable)
+
+
+def _camera_points(result) -> np.ndarray:
+    body = body_points(torch.as_tensor(result.local_rotations, dtype=torch.float64),
+                       torch.as_tensor(result.bone_lengths, dtype=torch.float64)).numpy()[:, list(INPUT_INDICES)]
+    return np.einsum("ktij,tpj->ktpi", result.root_rotations, body) + result.root_positions[:, :, None]
+
+
+def _scaled_error(points: np.ndarray, truth: np.ndarray) -> float:
+    """Mean joint error (m) of camera-frame points after one scale for the whole clip (the absolute
+    scale is not observable without calibration: the refinement keeps the network's)."""
+    scale = float((points * truth).sum() / (points * points).sum())
+    return float(np.linalg.norm(scale * points - truth, axis=-1).mean())
+
+
+def _angle(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip((np.trace(a.T @ b) - 1.0) / 2.0, -1.0, 1.0))))
+
+
+def test_rotvec_to_matrix_matches_scipy_and_is_smooth_at_zero() -> None:
+    vectors = np.array([[0.0, 0.0, 0.0], [1e-6, -2e-6, 0.0], [0.3, -1.2, 0.4], [3.0, 0.1, 0.0]])
+    out = rotvec_to_matrix(torch.as_tensor(vectors)).numpy()
+    np.testing.assert_allclose(out, Rotation.from_rotvec(vectors).as_matrix(), atol=1e-9)
+    zero = torch.zeros(3, dtype=torch.float64, requires_grad=True)
+    rotvec_to_matrix(zero)[0, 1].backward()
+    assert torch.isfinite(zero.grad).all()
+
+
+def test_refinement_from_a_perturbed_truth_converges_back() -> None:
+    sample, truth, focal = _truth(0)
+    size = sample["image_size"].astype(np.float64)
+    keypoints = image_unit_keypoints(sample["keypoints_px"], size[:, 0], size[:, 1])
+    start = _perturbed(truth, np.random.default_rng(1), degrees=6.0)
+    options = RefineOptions(rig="static", focal_fixed=True, noise_px=0.002, **FAST)
+    result = refine(start, keypoints, size.max(-1), 30.0, focal, 0, options)
+    assert result.refined and result.rig == ("static",) * 3
+    true_points = np.asarray(sample["points_camera"])[:, :, list(INPUT_INDICES)] + sample["root_camera"][:, :, None]
+    start_error = _scaled_error(_camera_points(start), true_points)
+    error = _scaled_error(_camera_points(result), true_points)
+    assert error < 0.01 < start_error  # back within a centimetre (from ~10 cm)
+    assert np.all(result.reprojection_px < 2.0)
+    world_from_cam = sample["camera_rotations"][:, 0]
+    for k in (1, 2):  # relative camera rotations within a fraction of a degree
+        true_relative = world_from_cam[0].T @ world_from_cam[k]
+        relative = result.camera_rotations[0, 0].T @ result.camera_rotations[k, 0]
+        assert _angle(true_relative, relative) < 0.75
+
+
+def test_a_static_rig_comes_out_static() -> None:
+    sample, truth, focal = _truth(2)
+    size = sample["image_size"].astype(np.float64)
+    keypoints = image_unit_keypoints(sample["keypoints_px"], size[:, 0], size[:, 1])
+    result = refine(_perturbed(truth, np.random.default_rng(3), 4.0), keypoints, size.max(-1), 30.0, focal, 0,
+                    RefineOptions(focal_fixed=True, **FAST))
+    assert result.rig == ("static",) * 3  # auto decided static
+    spread = np.linalg.norm(result.camera_positions - result.camera_positions.mean(axis=1, keepdims=True), axis=-1)
+    assert spread.max() < 0.01
+
+
+def test_a_view_of_the_wrong_person_is_flagged() -> None:
+    sample, truth, focal = _truth(4, views=4)
+    other = synthetic_sample(np.random.default_rng(99), 4, FRAMES)
+    keypoints_px = sample["keypoints_px"].copy()
+    keypoints_px[2] = other["keypoints_px"][2]  # view 2 films somebody else
+    size = sample["image_size"].astype(np.float64)
+    keypoints = image_unit_keypoints(keypoints_px, size[:, 0], size[:, 1])
+    result = refine(_perturbed(truth, np.random.default_rng(5), 4.0), keypoints, size.max(-1), 30.0, focal, 0,
+                    RefineOptions(rig="static", focal_fixed=True, **FAST))
+    assert 2 in result.flagged
+    assert any("view 2 fits much worse" in note for note in result.notes)
+
+
+def test_one_view_is_not_refined_and_no_refine_is_the_raw_pipeline() -> None:
+    sample, _, focal = _truth(6, views=1)
+    size = sample["image_size"].astype(np.float64)
+    args = (StandInFlex(), sample["keypoints_px"], size[:, 0], size[:, 1], ("a",), 30.0)
+    refined = reconstruct_joints(*args, RunOptions(focal=float(focal[0])))
+    raw = reconstruct_joints(*args, RunOptions(focal=float(focal[0]), refine=None))
+    assert refined.refinement is None  # one view: nothing to refine with
+    np.testing.assert_array_equal(refined.motion.rotations, raw.motion.rotations)
+    np.testing.assert_array_equal(refined.motion.root_positions, raw.motion.root_positions)
+
+
+def test_refine_options_are_checked() -> None:
+    from flex2anim.errors import InputError
+
+    with pytest.raises(InputError):
+        RefineOptions(rig="wobbly")
+    with pytest.raises(InputError):
+        RefineOptions(rig=("static", "moving")).rigs_for(3)
+    with pytest.raises(InputError):
+        RefineOptions(time_budget=0.0)
+
+
+#: SHA-256 of the shipped example's BVH and GLB from the network alone (`--device cpu`, shipped model).
+#: Before the refinement existed (9cee518) `run` wrote 1dfa1186... and 759b3aaf...; `--no-refine` gave
+#: exactly those until the network learnt to run at its training frame rate (issue 16: the 60 fps
+#: example is resampled to 30 fps for the network), which these hashes include.
+BEFORE_REFINEMENT = {
+    ".bvh": "ddc4394c411b42d29a694242ab440324b90854b96b5c7a1b43dc9f39e78ea420",
+    ".glb": "d4f6db00de32aa7795660cdc6ef8c1acea771ace314ff8a007728ce6f38a802d",
+}
+
+
+@pytest.mark.slow
+def test_no_refine_reproduces_the_output_from_before_the_refinement(tmp_path) -> None:
+    outputs = [tmp_path / f"clip{suffix}" for suffix in BEFORE_REFINEMENT]
+    command = [sys.executable, "-m", "flex2anim", "run", str(EXAMPLE), "--no-refine", "--device", "cpu"]
+    for path in outputs:
+        command += ["-o", str(path)]
+    subprocess.run(command, check=True, capture_output=True, timeout=300)
+    for path in outputs:
+        assert hashlib.sha256(path.read_bytes()).hexdigest() == BEFORE_REFINEMENT[path.suffix], path.suffix
