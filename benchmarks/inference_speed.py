@@ -1,10 +1,12 @@
 """Speed and memory of `flex2anim run` (a benchmark, not a test; prints its figures).
 
 1. Whole process: ``flex2anim run`` on a 4-view clip (default 1,000 frames) to BVH + GLB, timed
-   with ``subprocess`` (start-up and imports included), and the start-up alone.
+   with ``subprocess`` (start-up and imports included), with the refinement (the default) and
+   with ``--no-refine``, and the start-up alone.
 2. Network forward: frames per second of one 4-view clip on the chosen device.
-3. Long clip: a 100,000-frame 4-view clip through the library pipeline (chunked inference,
-   alignment, clean-up, BVH) in a child process; peak memory from ``resource.getrusage``.
+3. Long clip: a 100,000-frame 4-view clip through the library pipeline (chunked inference, the
+   refinement in windows with a time budget, alignment, clean-up, BVH) in a child process; peak
+   memory from ``resource.getrusage``.
 
 The clip is the shipped example (``examples/pose2sim_balancing.json``) played back and forth to
 the wanted length, or a synthetic walking T-pose if the example is missing.  The model is
@@ -38,12 +40,15 @@ _LONG_CHILD = r"""
 import json, resource, sys, time
 import numpy as np, torch
 from exporters import write_motion
-from flex2anim.inference import load_flex_model, reconstruct_joints
+from flex2anim.inference import RunOptions, load_flex_model, reconstruct_joints
+from flex2anim.refine import RefineOptions
 start = time.perf_counter()
 data = np.load(sys.argv[1])
 model = load_flex_model(sys.argv[2], torch.device("cpu"))
+budget = float(sys.argv[4])
+options = RunOptions(refine=RefineOptions(time_budget=budget) if budget > 0 else None)
 result = reconstruct_joints(model, data["joints"], data["widths"], data["heights"],
-                            tuple(f"cam{k}" for k in range(len(data["widths"]))), float(data["fps"]))
+                            tuple(f"cam{k}" for k in range(len(data["widths"]))), float(data["fps"]), options)
 write_motion(result.motion, sys.argv[3], units="cm")
 print(json.dumps({"seconds": time.perf_counter() - start,
                   "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}))
@@ -138,6 +143,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--skip-long", action="store_true", help="skip the long-clip memory run")
+    parser.add_argument("--long-refine-time", type=float, default=120.0,
+                        help="refinement time budget of the long clip, seconds (0: no refinement)")
     args = parser.parse_args()
 
     from flex2anim.keypoints import to_input_joints, write_project_json
@@ -155,13 +162,17 @@ def main() -> None:
         startup = _time_process([sys.executable, "-m", "flex2anim", "--version"], args.repeats)
         imports = _time_process([sys.executable, "-c", "import flex2anim.commands.run, flex2anim.inference, "
                                  "flex2anim.keypoints, flex2anim.model, exporters.bvh, exporters.gltf"], args.repeats)
-        run = _time_process([sys.executable, "-m", "flex2anim", "run", str(clip_path), "-o", str(folder / "out.bvh"),
-                             "-o", str(folder / "out.glb"), "--model", model_path, "--device", args.device], args.repeats)
+        command = [sys.executable, "-m", "flex2anim", "run", str(clip_path), "-o", str(folder / "out.bvh"),
+                   "-o", str(folder / "out.glb"), "--model", model_path, "--device", args.device]
+        run = _time_process(command, args.repeats)
+        raw = _time_process(command + ["--no-refine"], args.repeats)
         print(f"load average: {os.getloadavg()[0]:.1f} (wall times include waiting for a busy CPU; CPU times do not)")
         print(f"start-up (flex2anim --version): wall {min(startup[0]):.2f} s, CPU {min(startup[1]):.2f} s; "
               f"imports of run: wall {min(imports[0]):.2f} s, CPU {min(imports[1]):.2f} s")
-        print(f"whole process, {args.frames} frames to BVH + GLB: wall best {min(run[0]):.2f} s, "
-              f"median {statistics.median(run[0]):.2f} s; CPU best {min(run[1]):.2f} s (target <= 3 s)")
+        print(f"whole process, {args.frames} frames to BVH + GLB, refined: wall best {min(run[0]):.2f} s, "
+              f"median {statistics.median(run[0]):.2f} s; CPU best {min(run[1]):.2f} s (target <= 6 s)")
+        print(f"whole process, {args.frames} frames to BVH + GLB, --no-refine: wall best {min(raw[0]):.2f} s, "
+              f"median {statistics.median(raw[0]):.2f} s; CPU best {min(raw[1]):.2f} s")
 
         for frames in (args.frames, 4096):
             fps = _forward_fps(model_path, frames, clip.num_views, args.device)
@@ -174,10 +185,11 @@ def main() -> None:
                      widths=np.array([v.width for v in long_clip.views], dtype=float),
                      heights=np.array([v.height for v in long_clip.views], dtype=float))
             del long_clip
-            result = subprocess.run([sys.executable, "-c", _LONG_CHILD, str(arrays), model_path, str(folder / "long.bvh")],
-                                    check=True, capture_output=True, text=True)
+            result = subprocess.run([sys.executable, "-c", _LONG_CHILD, str(arrays), model_path, str(folder / "long.bvh"),
+                                     str(args.long_refine_time)], check=True, capture_output=True, text=True)
             figures = json.loads(result.stdout.strip().splitlines()[-1])
-            print(f"long clip, {args.long_frames:,} frames x {clip.num_views} views (inference + clean-up + BVH): "
+            refinement = f"refinement budget {args.long_refine_time:.0f} s" if args.long_refine_time > 0 else "no refinement"
+            print(f"long clip, {args.long_frames:,} frames x {clip.num_views} views (inference + {refinement} + clean-up + BVH): "
                   f"{figures['seconds']:.1f} s, peak memory {figures['max_rss_mb']:,.0f} MB (target <= 2,048 MB)")
 
 

@@ -33,7 +33,7 @@ def test_eval_writes_json_and_markdown_tables(tmp_path, model_file, capsys):
     settings = {(r["noise"], r["moving"]) for r in rows}
     assert settings == {(False, False), (False, True), (True, False), (True, True)}
     methods = {r["method"] for r in rows if r["views"] == 2}
-    assert {"FLEX", "FLEX, view 0 only", "DLT, exact cameras", "DLT, cameras ±3 %", "DLT, cameras ±4 %",
+    assert {"FLEX", "FLEX, view 0 only", "FLEX + refinement", "DLT, exact cameras", "DLT, cameras ±3 %", "DLT, cameras ±4 %",
             "DLT, estimated cameras"} == methods
     assert {r["method"] for r in rows if r["views"] == 1} == {"FLEX"}
     exact = [r for r in rows if r["method"] == "DLT, exact cameras" and not r["noise"]]

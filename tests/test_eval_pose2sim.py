@@ -49,11 +49,13 @@ def test_dlt_with_the_real_calibration_matches_the_reference_and_flex_runs():
 
     model = FlexNet(ModelConfig(channels=16, skeleton_channels=8, heads=2, encoder_blocks=1)).eval()
     calibration = pose2sim.read_calibration(DEMO / "S00_Calibration" / "Calib_qualisys.toml")
-    rows = pose2sim.evaluate_trial(TRIAL, calibration, model, view_counts=(1, 4))
+    rows = pose2sim.evaluate_trial(TRIAL, calibration, model, view_counts=(1, 4), refine=False)
     dlt = [r for r in rows if r.method.startswith("DLT")]
     assert {r.detections for r in dlt} == {"pose", "pose-associated"}
     assert all(r.pa_mpjpe < 40.0 and r.mpjpe < 50.0 for r in dlt)
     flex = [r for r in rows if r.method == "FLEX"]
     assert sorted({r.views for r in flex}) == [1, 4]
+    assert {r.views: r.subsets for r in flex} == {1: 4, 4: 1}  # every camera alone, then all four
+    assert all(r.pa_range[0] <= r.pa_mpjpe <= r.pa_range[1] for r in flex if r.subsets > 1)
     assert all(np.isfinite(r.pa_mpjpe) and np.isfinite(r.mpjpe) for r in flex)
     assert "PA-MPJPE" in pose2sim.real_rows_markdown(rows)

@@ -16,6 +16,7 @@ the test suite checks that the reprojection error stays small).
 
 from __future__ import annotations
 
+import itertools
 import os
 import sys
 from dataclasses import dataclass
@@ -155,7 +156,13 @@ def read_calibration(path: str | Path) -> Calibration:
 
 @dataclass(frozen=True)
 class RealRow:
-    """One line of the real-recording table."""
+    """One line of the real-recording table: a method on every subset of ``views`` cameras.
+
+    Attributes:
+        pa_mpjpe, mpjpe: mean over the subsets, mm.
+        pa_range: ``(lowest, highest)`` PA-MPJPE over the subsets, mm.
+        subsets: how many camera subsets of that size were evaluated.
+    """
 
     trial: str
     detections: str
@@ -164,6 +171,8 @@ class RealRow:
     pa_mpjpe: float
     mpjpe: float
     frames: int
+    pa_range: tuple[float, float] = (float("nan"), float("nan"))
+    subsets: int = 1
 
 
 def _hip_relative(points: np.ndarray) -> np.ndarray:
@@ -224,20 +233,24 @@ def flex_refined_limb_points(
     return np.einsum("ktij,tpj->ktpi", result.root_rotations, limbs), result
 
 
-def _scores(pred_cam: np.ndarray | None, pred_world: np.ndarray | None, reference: np.ndarray, calibration: Calibration, views: int):
-    """PA-MPJPE and hip-relative camera-frame MPJPE (mm) of camera-frame or world predictions."""
-    ref_cam = calibration.to_camera(reference)[:views]
+def _scores(pred_cam: np.ndarray | None, pred_world: np.ndarray | None, reference: np.ndarray, calibration: Calibration,
+            views: Sequence[int]):
+    """PA-MPJPE and hip-relative camera-frame MPJPE (mm) of camera-frame or world predictions in the
+    cameras ``views`` (indices)."""
+    ref_cam = calibration.to_camera(reference)[list(views)]
     if pred_cam is None:
-        pred_cam = calibration.to_camera(pred_world)[:views]
+        pred_cam = calibration.to_camera(pred_world)[list(views)]
     pa = metrics.pa_mpjpe(pred_cam, ref_cam)
     mpjpe = metrics.mpjpe(_hip_relative(pred_cam), _hip_relative(ref_cam), root=None)
     return pa, mpjpe
 
 
 def evaluate_trial(
-    trial: Path, calibration: Calibration, model: torch.nn.Module | None, view_counts: Sequence[int] = (1, 2, 4)
+    trial: Path, calibration: Calibration, model: torch.nn.Module | None, view_counts: Sequence[int] = (1, 2, 4),
+    refine: bool = True,
 ) -> list[RealRow]:
-    """The model (``view_counts`` first cameras) and DLT on both detection sets of one trial."""
+    """The model (raw, and refined with 2+ views) on every subset of ``view_counts`` cameras, and DLT
+    with the real calibration, on both detection sets of one trial."""
     from flex2anim.keypoints import load_keypoints, to_input_joints
 
     trc_files = sorted(p for p in (trial / "pose-3d").glob("*.trc") if "filt" not in p.name)
@@ -255,15 +268,31 @@ def evaluate_trial(
         heights = np.array([v.height for v in clip.views], dtype=np.float64)
         if model is not None:
             for k in view_counts:
-                if k <= len(joints):
-                    pred = flex_limb_points(model, joints[:k], widths[:k], heights[:k], clip.fps)
-                    rows.append(RealRow(trial.name, detections, "FLEX", k, *_scores(pred, None, ref, calibration, k), frames))
+                if k > len(joints):
+                    continue
+                raw, refined = [], []
+                for subset in itertools.combinations(range(len(joints)), k):
+                    views = list(subset)
+                    pred = flex_limb_points(model, joints[views], widths[views], heights[views], clip.fps)
+                    raw.append(_scores(pred, None, ref, calibration, views))
+                    if refine and k >= 2:
+                        pred, _ = flex_refined_limb_points(model, joints[views], widths[views], heights[views], clip.fps)
+                        refined.append(_scores(pred, None, ref, calibration, views))
+                for method, scores in (("FLEX", raw), ("FLEX + refinement", refined)):
+                    if scores:
+                        pa = [score[0] for score in scores]
+                        rows.append(RealRow(trial.name, detections, method, k, float(np.mean(pa)),
+                                            float(np.mean([score[1] for score in scores])), frames,
+                                            (float(np.min(pa)), float(np.max(pa))), len(scores)))
         world = triangulate(joints[..., :2], joints[..., 2], calibration.projections()[:, None])[:, _LIMB_INPUT]
-        rows.append(RealRow(trial.name, detections, "DLT, real calibration", len(joints), *_scores(None, world, ref, calibration, len(joints)), frames))
+        every = list(range(len(joints)))
+        rows.append(RealRow(trial.name, detections, "DLT, real calibration", len(joints),
+                            *_scores(None, world, ref, calibration, every), frames))
     return rows
 
 
-def evaluate_demo(model: torch.nn.Module | None, folder: Path | None = None, view_counts: Sequence[int] = (1, 2, 4)) -> list[RealRow]:
+def evaluate_demo(model: torch.nn.Module | None, folder: Path | None = None, view_counts: Sequence[int] = (1, 2, 4),
+                  refine: bool = True) -> list[RealRow]:
     """:func:`evaluate_trial` on every trial of the demo session."""
     folder = folder or demo_folder()
     calibration_files = sorted(folder.glob("*Calibration*/*.toml"))
@@ -273,13 +302,15 @@ def evaluate_demo(model: torch.nn.Module | None, folder: Path | None = None, vie
     trials = sorted(p.parent for p in folder.glob("*/*/pose-3d"))
     if not trials:
         raise InputError("no trial with a pose-3d folder", folder)
-    return [row for trial in trials for row in evaluate_trial(trial, calibration, model, view_counts)]
+    return [row for trial in trials for row in evaluate_trial(trial, calibration, model, view_counts, refine)]
 
 
 def real_rows_markdown(rows: Sequence[RealRow]) -> str:
     """The real-recording rows as a Markdown table."""
     body = [
-        [r.trial, r.detections, r.method, str(r.views), f"{r.pa_mpjpe:.1f}", f"{r.mpjpe:.1f}", str(r.frames)]
+        [r.trial, r.detections, r.method, str(r.views), f"{r.pa_mpjpe:.1f}",
+         "–" if r.subsets < 2 else f"{r.pa_range[0]:.1f}–{r.pa_range[1]:.1f}", str(r.subsets), f"{r.mpjpe:.1f}", str(r.frames)]
         for r in rows
     ]
-    return markdown_table(["Trial", "Detections", "Method", "K", "PA-MPJPE (mm)", "MPJPE, hip-relative (mm)", "Frames"], body)
+    return markdown_table(["Trial", "Detections", "Method", "K", "PA-MPJPE (mm)", "PA range over subsets (mm)", "Subsets",
+                           "MPJPE, hip-relative (mm)", "Frames"], body)

@@ -21,6 +21,7 @@ COLUMNS: dict[str, tuple[str, str, int]] = {
     "skate": ("Foot skate", "cm/frame", 2),
     "contact_f1": ("Contact F1", "", 3),
     "cam_rot": ("Cam rot err", "deg", 2),
+    "focal": ("Focal err", "%", 1),
     "missing": ("Missing", "%", 1),
     "fps": ("Speed", "frames/s", 0),
 }

@@ -68,12 +68,14 @@ class MethodOutput:
         camera_rotations: ``(V, T, 3, 3)`` rotations sharing one world factor (camera-from-world,
             or the root's rotation in each camera) for the relative camera rotation, or ``None``.
         seconds: time the method took on the sample.
+        focal: ``(V,)`` estimated focal lengths in image units, or ``None`` (not estimated).
     """
 
     points: np.ndarray
     contacts: np.ndarray | None
     camera_rotations: np.ndarray | None
     seconds: float
+    focal: np.ndarray | None = None
 
 
 Method = Callable[[Sample, np.random.Generator], MethodOutput]
@@ -227,14 +229,16 @@ def flex_refined_method(model: torch.nn.Module, device: torch.device | str = "cp
         joints = np.asarray(sample["keypoints_px"], dtype=np.float64)
         size = np.asarray(sample["image_size"], dtype=np.float64)
         views = len(joints)
-        answer = network_answer(model, joints, size[:, 0], size[:, 1], DEFAULT_FOCAL, device=device)
+        fps = float(sample.get("fps", 30.0))
+        answer = network_answer(model, joints, size[:, 0], size[:, 1], DEFAULT_FOCAL, device=device, fps=fps)
         result = refine(answer, image_unit_keypoints(joints, size[:, 0], size[:, 1]), size.max(-1),
-                        float(sample.get("fps", 30.0)), np.full(views, DEFAULT_FOCAL), 0, options)
+                        fps, np.full(views, DEFAULT_FOCAL), 0, options)
         with torch.no_grad():
             body = body_points(torch.as_tensor(result.local_rotations, dtype=torch.float64),
                                torch.as_tensor(result.bone_lengths, dtype=torch.float64)).numpy()[:, _EVAL]
         points = np.einsum("ktij,tpj->ktpi", result.root_rotations, body) + result.root_positions[:, :, None]
-        return MethodOutput(points, answer.contacts.astype(np.float64), result.root_rotations, time.perf_counter() - start)
+        return MethodOutput(points, answer.contacts.astype(np.float64), result.root_rotations, time.perf_counter() - start,
+                            result.focal)
 
     return run
 
@@ -243,7 +247,8 @@ def default_methods(model: torch.nn.Module | None, device: torch.device | str = 
     """The methods of the benchmark, FLEX first (left out without a model), IK optional (slow)."""
     specs = []
     if model is not None:
-        specs += [MethodSpec("FLEX", flex_method(model, device)), MethodSpec("FLEX, view 0 only", flex_method(model, device, True), 2)]
+        specs += [MethodSpec("FLEX", flex_method(model, device)), MethodSpec("FLEX, view 0 only", flex_method(model, device, True), 2),
+                  MethodSpec("FLEX + refinement", flex_refined_method(model, device), 2)]
     specs += [
         MethodSpec("DLT, exact cameras", dlt_exact, 2),
         MethodSpec("DLT, cameras ±3 %", dlt_perturbed(0.03), 2),
@@ -276,11 +281,15 @@ def score(outputs: Sequence[MethodOutput], samples: Sequence[Sample]) -> dict[st
         "skate": metrics.foot_skate(world, np.broadcast_to(contacts_gt[:, None], pred.shape[:3] + (2,)), _WORLD_UP),
         "contact_f1": float("nan"),
         "cam_rot": float("nan"),
+        "focal": float("nan"),
         "missing": float(100.0 * np.mean(~np.isfinite(pred).all(-1))),
         "fps": frames / max(sum(o.seconds for o in outputs), 1e-9),
     }
     if all(o.contacts is not None for o in outputs):
         values["contact_f1"] = metrics.contact_f1(np.stack([o.contacts for o in outputs]), contacts_gt)
+    if all(o.focal is not None for o in outputs):
+        truth = np.concatenate([np.asarray(s["focal_px"], dtype=np.float64)[:views, 0] / np.asarray(s["image_size"], dtype=np.float64)[:views].max(-1) for s in samples])
+        values["focal"] = float(100.0 * np.mean(np.abs(np.concatenate([o.focal for o in outputs]) / truth - 1.0)))
     if views >= 2 and all(o.camera_rotations is not None for o in outputs):
         cams = np.moveaxis(np.stack([o.camera_rotations for o in outputs]), 1, 0)  # (V, S, T, 3, 3)
         truth = np.moveaxis(np.stack([np.swapaxes(s["camera_rotations"][:views], -1, -2) for s in samples]), 1, 0)
