@@ -34,8 +34,8 @@ def test_trc_axes_reproject_onto_the_detections():
 
     calibration = pose2sim.read_calibration(DEMO / "S00_Calibration" / "Calib_qualisys.toml")
     trc = pose2sim.read_trc(TRIAL / "pose-3d" / "S00_P00_T01_BalancingTrial_0-100.trc")
-    joints = to_input_joints(load_keypoints([TRIAL / "pose-associated"]))[:, :, pose2sim._LIMB_INPUT]
-    camera = calibration.to_camera(pose2sim._limb_reference(trc))
+    joints = to_input_joints(load_keypoints([TRIAL / "pose-associated"]))[:, :, pose2sim.LIMB_INPUT]
+    camera = calibration.to_camera(pose2sim.limb_reference(trc))
     pixels = np.einsum("kij,ktpj->ktpi", calibration.matrices, camera)
     pixels = pixels[..., :2] / pixels[..., 2:]
     seen = joints[..., 2] > 0

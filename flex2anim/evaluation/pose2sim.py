@@ -46,7 +46,8 @@ LIMB_JOINTS: tuple[tuple[str, str], ...] = (
     ("RShoulder", "right_shoulder"), ("LElbow", "left_elbow"), ("RElbow", "right_elbow"),
     ("LWrist", "left_wrist"), ("RWrist", "right_wrist"),
 )
-_LIMB_INPUT = [INPUT_JOINT_NAMES.index(j) for _, j in LIMB_JOINTS]
+#: Indices of the limb joints in ``skeleton.INPUT_JOINT_NAMES`` (all among its first 17, the Human3.6M joints).
+LIMB_INPUT = [INPUT_JOINT_NAMES.index(j) for _, j in LIMB_JOINTS]
 _HIPS = (0, 1)  # indices of the hips in LIMB_JOINTS
 
 
@@ -69,11 +70,14 @@ class TrcMarkers:
         names: ``M`` marker names.
         positions: ``(T, M, 3)`` positions in metres (NaN where missing).
         rate: frames per second (``DataRate``).
+        frames: ``(T,)`` the ``Frame#`` column as written (Pose2Sim 0.10 writes the 0-based
+            detection frame; the older files of the demo count from 1).
     """
 
     names: tuple[str, ...]
     positions: np.ndarray
     rate: float
+    frames: np.ndarray
 
 
 def read_trc(path: str | Path) -> TrcMarkers:
@@ -93,17 +97,20 @@ def read_trc(path: str | Path) -> TrcMarkers:
     except (KeyError, ValueError) as error:
         raise InputError("TRC header lacks NumMarkers/DataRate", path) from error
     names = tuple(n.strip() for n in lines[3].split("\t")[2:] if n.strip())[:count]
-    rows = []
+    rows, frames = [], []
     for number, line in enumerate(lines[5:], start=6):
         if not line.strip():
             continue
-        cells = line.split("\t")[2 : 2 + 3 * count]
+        cells = line.split("\t")
+        values = cells[2 : 2 + 3 * count]
         try:
-            rows.append([float(c) if c.strip() else np.nan for c in cells] + [np.nan] * (3 * count - len(cells)))
+            frames.append(int(float(cells[0])))
+            rows.append([float(c) if c.strip() else np.nan for c in values] + [np.nan] * (3 * count - len(values)))
         except ValueError as error:
             raise InputError(f"line {number}: not a number", path) from error
     scale = {"m": 1.0, "mm": 0.001, "cm": 0.01}.get(header.get("Units", "m"), 1.0)
-    return TrcMarkers(names, np.asarray(rows, dtype=np.float64).reshape(-1, count, 3) * scale, rate)
+    positions = np.asarray(rows, dtype=np.float64).reshape(-1, count, 3) * scale
+    return TrcMarkers(names, positions, rate, np.asarray(frames, dtype=np.int64))
 
 
 @dataclass(frozen=True)
@@ -153,6 +160,28 @@ def read_calibration(path: str | Path) -> Calibration:
     )
 
 
+def write_calibration(path: str | Path, calibration: Calibration, sizes: np.ndarray) -> None:
+    """Write ``calibration`` as a Pose2Sim calibration TOML (no lens distortion) that
+    :func:`read_calibration` and Pose2Sim read back; ``sizes`` is ``(K, 2)`` width, height in pixels."""
+
+    def numbers(values: np.ndarray) -> str:
+        values = np.asarray(values, dtype=np.float64)
+        if values.ndim > 1:
+            return "[ " + ", ".join(numbers(v) for v in values) + "]"
+        return "[ " + ", ".join(repr(float(v)) for v in values) + "]"
+
+    rotations = Rotation.from_matrix(calibration.cam_from_world).as_rotvec()
+    sections = []
+    for i, name in enumerate(calibration.names):
+        sections.append(
+            f'[cam_{i + 1:02d}]\nname = "{name}"\nsize = {numbers(sizes[i])}\nmatrix = {numbers(calibration.matrices[i])}\n'
+            f"distortions = [ 0.0, 0.0, 0.0, 0.0]\nrotation = {numbers(rotations[i])}\n"
+            f"translation = {numbers(calibration.translations[i])}\nfisheye = false\n"
+        )
+    sections.append("[metadata]\nadjusted = false\nerror = 0.0\n")
+    Path(path).write_text("\n".join(sections))
+
+
 @dataclass(frozen=True)
 class RealRow:
     """One line of the real-recording table."""
@@ -170,8 +199,8 @@ def _hip_relative(points: np.ndarray) -> np.ndarray:
     return points - points[..., list(_HIPS), :].mean(-2, keepdims=True)
 
 
-def _limb_reference(trc: TrcMarkers) -> np.ndarray:
-    """``(T, 12, 3)`` TRC limb markers in the calibration world."""
+def limb_reference(trc: TrcMarkers) -> np.ndarray:
+    """``(T, 12, 3)`` TRC limb markers (:data:`LIMB_JOINTS` order) in the calibration world."""
     index = [trc.names.index(m) for m, _ in LIMB_JOINTS]
     return trc.positions[:, index] @ CALIBRATION_FROM_TRC.T
 
@@ -200,7 +229,7 @@ def flex_limb_points(
         torch.as_tensor(raw.local_rotations[None]), torch.as_tensor(raw.root_rotations[None]),
         torch.as_tensor(raw.bone_lengths[None]),
     )[0].double().numpy()
-    return points[:, :, list(metrics.EVAL_POINTS)][:, :, _LIMB_INPUT]
+    return points[:, :, list(metrics.EVAL_POINTS)][:, :, LIMB_INPUT]
 
 
 def flex_refined_limb_points(
@@ -220,18 +249,24 @@ def flex_refined_limb_points(
     with torch.no_grad():
         body = body_points(torch.as_tensor(result.local_rotations, dtype=torch.float64),
                            torch.as_tensor(result.bone_lengths, dtype=torch.float64)).numpy()
-    limbs = body[:, list(metrics.EVAL_POINTS)][:, _LIMB_INPUT]
+    limbs = body[:, list(metrics.EVAL_POINTS)][:, LIMB_INPUT]
     return np.einsum("ktij,tpj->ktpi", result.root_rotations, limbs), result
 
 
-def _scores(pred_cam: np.ndarray | None, pred_world: np.ndarray | None, reference: np.ndarray, calibration: Calibration, views: int):
-    """PA-MPJPE and hip-relative camera-frame MPJPE (mm) of camera-frame or world predictions."""
-    ref_cam = calibration.to_camera(reference)[:views]
-    if pred_cam is None:
-        pred_cam = calibration.to_camera(pred_world)[:views]
+def limb_scores(pred_cam: np.ndarray, reference: np.ndarray, calibration: Calibration) -> tuple[float, float]:
+    """PA-MPJPE and hip-relative MPJPE (mm) of ``(V, T, 12, 3)`` limb joints in the frames of the
+    first ``V`` cameras against ``(T, 12, 3)`` reference limb joints in the calibration world."""
+    ref_cam = calibration.to_camera(reference)[: len(pred_cam)]
     pa = metrics.pa_mpjpe(pred_cam, ref_cam)
     mpjpe = metrics.mpjpe(_hip_relative(pred_cam), _hip_relative(ref_cam), root=None)
     return pa, mpjpe
+
+
+def _scores(pred_cam: np.ndarray | None, pred_world: np.ndarray | None, reference: np.ndarray, calibration: Calibration, views: int):
+    """:func:`limb_scores` of camera-frame or world predictions."""
+    if pred_cam is None:
+        pred_cam = calibration.to_camera(pred_world)[:views]
+    return limb_scores(pred_cam, reference, calibration)
 
 
 def evaluate_trial(
@@ -244,7 +279,7 @@ def evaluate_trial(
     if not trc_files:
         raise InputError("no unfiltered TRC reference in pose-3d/", trial)
     trc = read_trc(trc_files[0])
-    reference = _limb_reference(trc)
+    reference = limb_reference(trc)
     rows = []
     for detections in ("pose-associated", "pose"):
         clip = load_keypoints([trial / detections], fps=trc.rate)
@@ -258,7 +293,7 @@ def evaluate_trial(
                 if k <= len(joints):
                     pred = flex_limb_points(model, joints[:k], widths[:k], heights[:k], clip.fps)
                     rows.append(RealRow(trial.name, detections, "FLEX", k, *_scores(pred, None, ref, calibration, k), frames))
-        world = triangulate(joints[..., :2], joints[..., 2], calibration.projections()[:, None])[:, _LIMB_INPUT]
+        world = triangulate(joints[..., :2], joints[..., 2], calibration.projections()[:, None])[:, LIMB_INPUT]
         rows.append(RealRow(trial.name, detections, "DLT, real calibration", len(joints), *_scores(None, world, ref, calibration, len(joints)), frames))
     return rows
 

@@ -20,6 +20,7 @@ the trial's videos (``videos/camNN.mp4``, :mod:`flex2anim.keypoints.video_rate`)
 
 from __future__ import annotations
 
+import json
 import re
 import sys
 from pathlib import Path
@@ -243,3 +244,17 @@ def _read_toml(path: Path) -> dict:
             return tomllib.load(handle)
     except (OSError, tomllib.TOMLDecodeError):
         return {}
+
+
+def write_camera_folder(folder: Path, keypoints: np.ndarray, prefix: str) -> None:
+    """Write one camera's ``(T, N, 3)`` pixel keypoints (``x, y, c``; ``c = 0`` missing) as an
+    OpenPose folder that :func:`read_camera_folder` reads back: ``<prefix>_<frame:012d>_keypoints.json``,
+    one person per frame (all zeros when nothing was seen)."""
+    keypoints = np.asarray(keypoints, dtype=np.float64)
+    if keypoints.ndim != 3 or keypoints.shape[-1] != 3:
+        raise ValueError(f"keypoints must be (T, N, 3), got {keypoints.shape}")
+    folder.mkdir(parents=True, exist_ok=True)
+    for frame, points in enumerate(keypoints):
+        points = np.where(points[:, 2:] > 0, points, 0.0)
+        person = {"person_id": [-1], "pose_keypoints_2d": [round(float(v), 3) for v in points.ravel()]}
+        (folder / f"{prefix}_{frame:012d}_keypoints.json").write_text(json.dumps({"version": 1.3, "people": [person]}))
