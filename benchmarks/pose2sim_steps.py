@@ -7,12 +7,12 @@ Started by ``benchmarks/peer_pose2sim.py`` with the interpreter of the environme
 
 ``JOB.json``::
 
-    {"configs": [{"path": ".../Config.toml", "template": true, "values": {...}}, ...],
+    {"configs": [{"path": ".../Config.toml", "template": true, "values": [{...}, ...]}, ...],
      "trials": [".../trial", ...],
      "steps": ["personAssociation", "triangulation", "filtering", "kinematics"]}
 
 Each config file is written first: Pose2Sim's own ``Demo_SinglePerson/Config.toml`` template
-updated with ``values`` (``template: true``), or ``values`` alone.  Then every step runs on every
+(``template: true``) or nothing, with each table of ``values`` merged over it in turn.  Then every step runs on every
 trial, called with the trial's path from inside it, as a user would.  ``RESULT.json`` gets the
 seconds of each step of each trial.
 """
@@ -42,7 +42,9 @@ def main() -> None:
     job = json.loads(Path(sys.argv[1]).read_text())
     template = rtoml.load(Path(Pose2Sim.__file__).resolve().parent / "Demo_SinglePerson" / "Config.toml")
     for config in job["configs"]:
-        values = merged(template, config["values"]) if config["template"] else config["values"]
+        values = template if config["template"] else {}
+        for layer in config["values"]:
+            values = merged(values, layer)
         Path(config["path"]).write_text(rtoml.dumps(values))
     seconds: list[dict[str, float]] = []
     for trial in job["trials"]:

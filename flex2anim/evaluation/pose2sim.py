@@ -129,6 +129,13 @@ class Calibration:
     cam_from_world: np.ndarray
     translations: np.ndarray
 
+    @classmethod
+    def from_poses(cls, names: Sequence[str], matrices: np.ndarray, world_from_camera: np.ndarray, centres: np.ndarray) -> "Calibration":
+        """Cameras given by ``(K, 3, 3)`` world-from-camera rotations and ``(K, 3)`` centres (metres)."""
+        cam_from_world = np.swapaxes(np.asarray(world_from_camera, dtype=np.float64), -1, -2)
+        translations = -np.einsum("kij,kj->ki", cam_from_world, np.asarray(centres, dtype=np.float64))
+        return cls(tuple(names), np.asarray(matrices, dtype=np.float64), cam_from_world, translations)
+
     def projections(self) -> np.ndarray:
         """``(K, 3, 4)`` pixel projection matrices ``K [R | t]``."""
         return self.matrices @ np.concatenate([self.cam_from_world, self.translations[:, :, None]], axis=-1)
