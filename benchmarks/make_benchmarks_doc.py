@@ -1,9 +1,11 @@
 """Regenerate ``docs/benchmarks.md``: the machine, the accuracy tables of ``flex2anim eval`` (with
-the Pose2Sim real recording) and the figures the other benchmark scripts print.
+the Pose2Sim real recording), the side-by-side with Pose2Sim itself (from the results file of
+``benchmarks/peer_pose2sim.py``) and the figures the other benchmark scripts print.
 
-Every number in the generated page comes from a command this script runs; each command is
-shown above its output so that anyone can rerun it.  A missing or failing benchmark script is
-reported as such instead of its figures.
+Every number in the generated page comes from a command this script runs, except the Pose2Sim
+side-by-side, read from the results file its script wrote (the command and date are shown with
+it); each command is shown above its output so that anyone can rerun it.  A missing or failing
+benchmark script is reported as such instead of its figures.
 
     python benchmarks/make_benchmarks_doc.py [--clips 4] [--quick] [--out docs/benchmarks.md]
 """
@@ -11,6 +13,7 @@ reported as such instead of its figures.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import shlex
@@ -141,11 +144,30 @@ lengths).  A "–" means not applicable.
 """
 
 
+def peer_section(results: Path) -> str:
+    """The side-by-side with Pose2Sim from the results file of ``benchmarks/peer_pose2sim.py``
+    (not rerun here: it builds Pose2Sim's own 2 GB environment and takes minutes)."""
+    heading = "## Against Pose2Sim, the open peer\n\n"
+    shown = results.relative_to(REPO) if results.is_relative_to(REPO) else results
+    if not results.is_file():
+        return heading + f"`{shown}` is not in this checkout: run `python benchmarks/peer_pose2sim.py`.\n"
+    from peer_pose2sim import render_markdown
+
+    intro = (
+        "Pose2Sim 0.10.49 (in an environment of its own, with OpenSim 4.6) and flex2anim on the same inputs. "
+        f"The figures are those of the last run of the command below, read from `{shown}` (this page does "
+        "not rerun it); the protocol is in the docstring of `benchmarks/peer_pose2sim.py`.\n\n"
+    )
+    return heading + intro + render_markdown(json.loads(results.read_text()))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--clips", type=int, default=4, help="mocap clips of the evaluation")
     parser.add_argument("--quick", action="store_true", help="eval --quick and short benchmark runs (a smoke test)")
     parser.add_argument("--out", type=Path, default=REPO / "docs" / "benchmarks.md")
+    parser.add_argument("--peer-results", type=Path, default=REPO / "benchmarks" / "results" / "peer_pose2sim.json",
+                        help="results file of benchmarks/peer_pose2sim.py")
     args = parser.parse_args()
 
     mocap = shared_folder() / "data" / "mocap"
@@ -171,6 +193,8 @@ def main() -> None:
         else:
             text += f"The evaluation did not produce its report ({problem}).\n"
         sections.append(text.replace("## Real recording", "### Real recording"))
+
+    sections.append(peer_section(args.peer_results))
 
     quick = args.quick
     benchmarks = [

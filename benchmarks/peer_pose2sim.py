@@ -13,7 +13,8 @@ peak memory is the largest resident set of the process and its children.
   with BODY_25B, 60 fps, no figures, no marker augmentation; the calibration folder copied into
   the participant folder; the shipped ``pose-associated``/``pose-3d`` left out); the shared data
   is never modified.  Pose2Sim: person association, triangulation, filtering, OpenSim scaling and
-  IK.  flex2anim: the same raw detections (``pose/``) to BVH + NPZ.  flex2anim's limb joints are
+  IK.  flex2anim: the same raw detections (``pose/``) to BVH + NPZ (of the calibration file it
+reads only the image size, as ``flex2anim run`` does on a Pose2Sim trial).  flex2anim's limb joints are
   scored against the Pose2Sim triangulation made here (the calibrated reference), in each camera's
   frame (:mod:`flex2anim.evaluation.pose2sim`).
 * **Synthetic, with ground truth**: held-out (validation-split) mocap clips on random bodies seen
@@ -40,7 +41,6 @@ import argparse
 import itertools
 import json
 import os
-import platform
 import shlex
 import shutil
 import subprocess
@@ -83,7 +83,7 @@ PEER_SETTINGS: tuple[tuple[str, dict], ...] = (
     }),
 )
 #: flex2anim variants: (name, extra ``flex2anim run`` arguments).
-FLEX_VARIANTS: tuple[tuple[str, tuple[str, ...]], ...] = (("raw", ()),)
+FLEX_VARIANTS: tuple[tuple[str, tuple[str, ...]], ...] = (("raw", ("--no-refine",)), ("refined", ()))
 #: The synthetic rig's image size (width, height), pixels.
 IMAGE_SIZE = (1920, 1080)
 #: Pose2Sim marker names of the 17 Human3.6M joints, in ``skeleton.H36M_NAMES`` order.
@@ -154,7 +154,9 @@ def peer_env() -> dict[str, str]:
     return env
 
 
-def run_pose2sim(python: Path, configs: list[dict], trials: list[Path], steps: tuple[str, ...], work: Path) -> tuple[Measured, list[dict]]:
+def run_pose2sim(
+    python: Path, configs: list[dict], trials: list[Path], steps: tuple[str, ...], work: Path
+) -> tuple[Measured, list[dict]]:
     """Pose2Sim's ``steps`` on ``trials`` in one process of the peer's environment: the process,
     and the seconds of each step of each trial."""
     job, result = work / "job.json", work / "result.json"
@@ -224,7 +226,7 @@ def real_rows(python: Path, demo: Path, work: Path) -> list[dict]:
         rows_seen = np.flatnonzero((trc.frames >= 0) & (trc.frames < joints.shape[1]))
         pred[:, rows_seen] = joints[:, trc.frames[rows_seen]]
         pa, mpjpe = limb_scores(pred, reference, calibration)
-        rows.append({"tool": f"flex2anim, {name}", "runs": "keypoints to BVH + NPZ, no calibration",
+        rows.append({"tool": f"flex2anim, {name}", "runs": "raw detections to BVH + NPZ",
                      "seconds": run.seconds, "peak_mib": run.peak_mib, "pa_mpjpe": pa, "mpjpe": mpjpe})
     return rows
 
@@ -273,7 +275,8 @@ def sample_calibration(sample: dict, sigma: float, rng: np.random.Generator) -> 
     rotations = np.asarray(sample["camera_rotations"], dtype=np.float64)[:, 0]
     centres = np.asarray(sample["camera_centres"], dtype=np.float64)[:, 0]
     noisy = perturb_cameras(rotations, centres, np.asarray(sample["root_world"], dtype=np.float64).mean(0), sigma, rng)
-    matrices = intrinsics_matrix(np.asarray(sample["focal_px"], dtype=np.float64)[:, 0], np.asarray(sample["principal_px"], dtype=np.float64))
+    focal = np.asarray(sample["focal_px"], dtype=np.float64)[:, 0]
+    matrices = intrinsics_matrix(focal, np.asarray(sample["principal_px"], dtype=np.float64))
     names = [f"cam_{k + 1:02d}" for k in range(len(matrices))]
     return Calibration.from_poses(names, matrices, noisy.world_from_camera, noisy.centres)
 
@@ -303,7 +306,9 @@ def scores(pred: np.ndarray, truth: np.ndarray) -> dict[str, float]:
             "missing": float(100.0 * np.mean(~np.isfinite(pred).all(-1)))}
 
 
-def synthetic_rows(python: Path, data: list[Path], work: Path, count: int, frames: int, seed: int, noise: float) -> tuple[list[str], list[dict]]:
+def synthetic_rows(
+    python: Path, data: list[Path], work: Path, count: int, frames: int, seed: int, noise: float
+) -> tuple[list[str], list[dict]]:
     """Pose2Sim with exact and perturbed calibrations, flex2anim without: scores and time per clip."""
     from flex2anim.evaluation.suite import gt_points
 
@@ -328,7 +333,7 @@ def synthetic_rows(python: Path, data: list[Path], work: Path, count: int, frame
             calibrations.append(calibration)
         run, _ = run_pose2sim(python, configs, trials, STEPS_SYNTHETIC, folder)
         pred = np.stack([pose2sim_points(_trc(t / "pose-3d", filtered=True), c, frames) for t, c in zip(trials, calibrations)])
-        label = "exact" if sigma == 0 else f"±{sigma:.0%}"
+        label = "exact" if sigma == 0 else f"±{round(sigma * 100)} %"
         rows.append({"method": f"Pose2Sim 0.10.49, {setting}", "calibration": label, **scores(pred, truth),
                      "seconds_per_clip": run.seconds / len(samples)})
     for variant, extra in FLEX_VARIANTS:
@@ -350,26 +355,47 @@ def _mm(value: float | None) -> str:
     return "–" if value is None or not np.isfinite(value) else f"{value:.1f}"
 
 
+def verdict(rows: list[dict], metric: str) -> str:
+    """Where each tool wins on ``metric``: the smallest calibration error at which the default
+    flex2anim (refined) beats each Pose2Sim setting, from the synthetic rows."""
+    flex = next(r for r in reversed(rows) if r["method"].startswith("flex2anim"))
+    parts = []
+    for setting, _ in PEER_SETTINGS:
+        peer = [r for r in rows if r["method"].endswith(setting)]
+        exact = peer[0]
+        worse = next((r["calibration"] for r in peer if r[metric] > flex[metric]), None)
+        if worse is None:
+            when = f"Pose2Sim stays ahead up to {peer[-1]['calibration']}"
+        elif worse == "exact":
+            when = "flex2anim wins even against the exact calibration"
+        else:
+            when = f"flex2anim wins once the calibration is {worse} off"
+        parts.append(f"Pose2Sim ({setting}) {exact[metric]:.1f} mm with the exact calibration, {when}")
+    return f"{flex['method']} {flex[metric]:.1f} mm with no calibration; " + "; ".join(parts)
+
+
 def render_markdown(results: dict) -> str:
     """The results file as a Markdown section (for ``docs/benchmarks.md``)."""
     syn = results["synthetic"]
     real = markdown_table(
-        ["Tool", "What runs", "Wall time (s)", "Peak memory (MiB)", "PA-MPJPE vs Pose2Sim (mm)", "MPJPE vs Pose2Sim, hip-relative (mm)"],
+        ["Tool", "What runs", "Wall time (s)", "Peak memory (MiB)", "PA-MPJPE vs Pose2Sim (mm)",
+         "MPJPE vs Pose2Sim, hip-relative (mm)"],
         [[r["tool"], r["runs"], f"{r['seconds']:.1f}", f"{r['peak_mib']:.0f}", _mm(r["pa_mpjpe"]), _mm(r["mpjpe"])]
          for r in results["real"]],
     )
     synthetic = markdown_table(
         ["Method", "Calibration given", "MPJPE (mm)", "PA-MPJPE (mm)", "Missing (%)", "Time per clip (s)"],
-        [[r["method"], r["calibration"], _mm(r["mpjpe"]), _mm(r["pa_mpjpe"]), f"{r['missing']:.1f}", f"{r['seconds_per_clip']:.1f}"]
+        [[r["method"], r["calibration"], _mm(r["mpjpe"]), _mm(r["pa_mpjpe"]), f"{r['missing']:.1f}",
+          f"{r['seconds_per_clip']:.1f}"]
          for r in syn["rows"]],
     )
     machine = results["machine"]
+    install = results["install_seconds"]
     return (
         f"```\n{results['command']}\n```\n\n"
         f"Run {results['date']} on {machine['cpu']} ({machine['cores']} cores usable, load average "
         f"{machine['load']} at start), {results['seconds']:.0f} s in all"
-        + (f" (of which {results['install_seconds']:.0f} s creating Pose2Sim's environment)" if results["install_seconds"] else "")
-        + ".\n\n"
+        + (f" (of which {install:.0f} s creating Pose2Sim's environment)" if install else "") + ".\n\n"
         "**Real: the Pose2Sim demo, balancing trial** (4 cameras, 100 frames at 60 fps, the same raw OpenPose "
         "BODY_25B detections for both; whole processes, start-up included; flex2anim's 12 limb joints against "
         "Pose2Sim's triangulation with the real calibration):\n\n"
@@ -378,18 +404,18 @@ def render_markdown(results: dict) -> str:
         f"{syn['frames']} frames at 30 fps, 4 static virtual cameras ({IMAGE_SIZE[0]} x {IMAGE_SIZE[1]}), "
         f"detector-like 2D noise (level {syn['noise']:g}), seed {syn['seed']}; 17 Human3.6M joints; time per clip "
         "= one process over all clips divided by their number:\n\n"
-        f"{synthetic}\n"
+        f"{synthetic}\n\n"
+        f"MPJPE: {verdict(syn['rows'], 'mpjpe')}.  \nPA-MPJPE: {verdict(syn['rows'], 'pa_mpjpe')}.\n"
     )
 
 
 def machine() -> dict[str, str]:
-    """CPU, usable cores and load average now."""
-    cpu = platform.processor() or "unknown CPU"
-    cpuinfo = Path("/proc/cpuinfo")
-    if cpuinfo.is_file():
-        cpu = next((line.split(":", 1)[1].strip() for line in cpuinfo.read_text().splitlines() if line.startswith("model name")), cpu)
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return {"cpu": cpu, "cores": str(cores), "load": ", ".join(f"{x:.1f}" for x in os.getloadavg())}
+    """CPU, usable cores and load average now (``make_benchmarks_doc.machine_description``)."""
+    from make_benchmarks_doc import machine_description
+
+    rows = dict(machine_description())
+    return {"cpu": rows["CPU"], "cores": rows["Cores (logical / usable by this process)"].split(" / ")[1],
+            "load": rows["Load average at start (1, 5, 15 min)"]}
 
 
 def main() -> None:

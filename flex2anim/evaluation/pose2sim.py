@@ -130,7 +130,9 @@ class Calibration:
     translations: np.ndarray
 
     @classmethod
-    def from_poses(cls, names: Sequence[str], matrices: np.ndarray, world_from_camera: np.ndarray, centres: np.ndarray) -> "Calibration":
+    def from_poses(
+        cls, names: Sequence[str], matrices: np.ndarray, world_from_camera: np.ndarray, centres: np.ndarray
+    ) -> "Calibration":
         """Cameras given by ``(K, 3, 3)`` world-from-camera rotations and ``(K, 3)`` centres (metres)."""
         cam_from_world = np.swapaxes(np.asarray(world_from_camera, dtype=np.float64), -1, -2)
         translations = -np.einsum("kij,kj->ki", cam_from_world, np.asarray(centres, dtype=np.float64))
