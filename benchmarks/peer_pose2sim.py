@@ -14,21 +14,23 @@ peak memory is the largest resident set of the process and its children.
   the participant folder; the shipped ``pose-associated``/``pose-3d`` left out); the shared data
   is never modified.  Pose2Sim: person association, triangulation, filtering, OpenSim scaling and
   IK.  flex2anim: the same raw detections (``pose/``) to BVH + NPZ (of the calibration file it
-reads only the image size, as ``flex2anim run`` does on a Pose2Sim trial).  flex2anim's limb joints are
-  scored against the Pose2Sim triangulation made here (the calibrated reference), in each camera's
-  frame (:mod:`flex2anim.evaluation.pose2sim`).
+  reads only the image size, as ``flex2anim run`` does on a Pose2Sim trial).  flex2anim's limb
+  joints are scored against the Pose2Sim triangulation made here (the calibrated reference), in
+  each camera's frame (:mod:`flex2anim.evaluation.pose2sim`).
 * **Synthetic, with ground truth**: held-out (validation-split) mocap clips on random bodies seen
   by 4 static virtual cameras of the training sampler (``flex2anim.data``; one 1920 x 1080 image
   size for the rig), detector-like 2D noise, written as OpenPose JSON folders (the 17 Human3.6M
   joints).  Pose2Sim gets each trial with a calibration file: exact, and perturbed by 1, 2, 3 %
   (:mod:`flex2anim.evaluation.camera_perturbation`, one draw per camera and clip, the same draw at
   every size); it runs person association, triangulation and filtering (its 3D output; OpenSim
-  needs its own marker set).  flex2anim gets the same folders with no calibration at all (image
+  needs its own marker set), with its default settings and with its camera rejection switched off
+  (:data:`PEER_SETTINGS`).  flex2anim gets the same folders with no calibration at all (image
   size and frame rate only).  MPJPE (root-relative, protocol #1) and PA-MPJPE over the 17 joints
-  in every camera's frame; a method's points go to the camera frames through the calibration it
-  was given, as in ``flex2anim eval``.
+  in every camera's frame: Pose2Sim's world points are taken to the camera frames through the
+  calibration it was given (as the DLT baselines of ``flex2anim eval`` are); flex2anim's are in
+  the camera frames already.
 
-    python benchmarks/peer_pose2sim.py [--clips 8] [--frames 120] [--seed 0] [--quick]
+    python benchmarks/peer_pose2sim.py [--clips 4] [--frames 96] [--seed 0] [--quick]
 
 Prints the tables and writes them, with the command and the machine, to ``--results`` (default
 ``benchmarks/results/peer_pose2sim.json``), which ``benchmarks/make_benchmarks_doc.py`` puts in
@@ -402,8 +404,9 @@ def render_markdown(results: dict) -> str:
         f"{real}\n\n"
         f"**Synthetic, with ground truth**: {len(syn['clips'])} held-out clips ({', '.join(syn['clips'])}), "
         f"{syn['frames']} frames at 30 fps, 4 static virtual cameras ({IMAGE_SIZE[0]} x {IMAGE_SIZE[1]}), "
-        f"detector-like 2D noise (level {syn['noise']:g}), seed {syn['seed']}; 17 Human3.6M joints; time per clip "
-        "= one process over all clips divided by their number:\n\n"
+        f"detector-like 2D noise (level {syn['noise']:g}), seed {syn['seed']}; 17 Human3.6M joints; missing = "
+        "joint positions a method gave nothing for (Pose2Sim's filtered output ends one frame early); time per "
+        "clip = one process over all clips divided by their number:\n\n"
         f"{synthetic}\n\n"
         f"MPJPE: {verdict(syn['rows'], 'mpjpe')}.  \nPA-MPJPE: {verdict(syn['rows'], 'pa_mpjpe')}.\n"
     )
@@ -420,8 +423,8 @@ def machine() -> dict[str, str]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--clips", type=int, default=8, help="held-out mocap clips of the synthetic part")
-    parser.add_argument("--frames", type=int, default=120, help="frames per synthetic clip (30 fps)")
+    parser.add_argument("--clips", type=int, default=4, help="held-out mocap clips of the synthetic part")
+    parser.add_argument("--frames", type=int, default=96, help="frames per synthetic clip (30 fps)")
     parser.add_argument("--noise", type=float, default=1.0, help="detector noise level of the 2D (0 = exact)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--quick", action="store_true", help="1 clip of 48 frames (a smoke test)")
