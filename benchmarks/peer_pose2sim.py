@@ -30,7 +30,7 @@ peak memory is the largest resident set of the process and its children.
   calibration it was given (as the DLT baselines of ``flex2anim eval`` are); flex2anim's are in
   the camera frames already.
 
-    python benchmarks/peer_pose2sim.py [--clips 4] [--frames 96] [--seed 0] [--quick]
+    python benchmarks/peer_pose2sim.py [--clips 4] [--frames 64] [--seed 0] [--quick]
 
 Prints the tables and writes them, with the command and the machine, to ``--results`` (default
 ``benchmarks/results/peer_pose2sim.json``), which ``benchmarks/make_benchmarks_doc.py`` puts in
@@ -424,7 +424,7 @@ def machine() -> dict[str, str]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--clips", type=int, default=4, help="held-out mocap clips of the synthetic part")
-    parser.add_argument("--frames", type=int, default=96, help="frames per synthetic clip (30 fps)")
+    parser.add_argument("--frames", type=int, default=64, help="frames per synthetic clip (30 fps)")
     parser.add_argument("--noise", type=float, default=1.0, help="detector noise level of the 2D (0 = exact)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--quick", action="store_true", help="1 clip of 48 frames (a smoke test)")
