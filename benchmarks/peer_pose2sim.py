@@ -395,7 +395,7 @@ def render_markdown(results: dict) -> str:
     install = results["install_seconds"]
     return (
         f"```\n{results['command']}\n```\n\n"
-        f"Run {results['date']} on {machine['cpu']} ({machine['cores']} cores usable, load average "
+        f"Finished {results['date']} on {machine['cpu']} ({machine['cores']} cores usable, load average "
         f"{machine['load']} at start), {results['seconds']:.0f} s in all"
         + (f" (of which {install:.0f} s creating Pose2Sim's environment)" if install else "") + ".\n\n"
         "**Real: the Pose2Sim demo, balancing trial** (4 cameras, 100 frames at 60 fps, the same raw OpenPose "
