@@ -25,12 +25,13 @@ def _cameras(rng: np.random.Generator, views: int = 3) -> tuple[np.ndarray, np.n
     return rotations, centres, Calibration.from_poses([f"cam_{k}" for k in range(views)], matrices, rotations, centres)
 
 
-def test_calibration_from_poses_written_and_read_back(tmp_path):
+def test_camera_poses_written_as_pose2sim_toml_and_read_back(tmp_path):
+    # (no "calib" in the name: the OpenPose reader looks for calibration folders beside its ancestors)
     rng = np.random.default_rng(0)
     rotations, centres, calibration = _cameras(rng)
     focal, principal = calibration.matrices[:, 0, 0], calibration.matrices[:, :2, 2]
     np.testing.assert_allclose(calibration.projections(), projection_matrices(rotations, centres, focal, principal), atol=1e-9)
-    path = tmp_path / "Calib.toml"
+    path = tmp_path / "cameras.toml"
     write_calibration(path, calibration, np.array([[1920, 1080]] * 3))
     back = read_calibration(path)
     assert back.names == calibration.names
