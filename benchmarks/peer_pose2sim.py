@@ -395,7 +395,7 @@ def render_markdown(results: dict) -> str:
     install = results["install_seconds"]
     return (
         f"```\n{results['command']}\n```\n\n"
-        f"Finished {results['date']} on {machine['cpu']} ({machine['cores']} cores usable, load average "
+        f"Finished {results['date']} (checkout {results.get('commit', 'unknown')}) on {machine['cpu']} ({machine['cores']} cores usable, load average "
         f"{machine['load']} at start), {results['seconds']:.0f} s in all"
         + (f" (of which {install:.0f} s creating Pose2Sim's environment)" if install else "") + ".\n\n"
         "**Real: the Pose2Sim demo, balancing trial** (4 cameras, 100 frames at 60 fps, the same raw OpenPose "
@@ -447,8 +447,10 @@ def main() -> None:
         (work / "synthetic").mkdir()
         names, rows = synthetic_rows(python, data, work / "synthetic", clips, frames, args.seed, args.noise)
     shown = ["python", "benchmarks/peer_pose2sim.py", *sys.argv[1:]]
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True)
     results = {
         "command": " ".join(shlex.quote(a) for a in shown if a),
+        "commit": commit.stdout.strip() or "unknown",
         "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
         "machine": info,
         "seconds": time.perf_counter() - start,
