@@ -133,7 +133,10 @@ see the same samples.  "Exact 2D" = exact projections; "noisy 2D" = the training
   behind a camera is rejected). **Speed**: frames per second of that method on this machine
   (FLEX: the network on one sample at a time; DLT + IK: triangulation and the fit).
 
-Methods: **FLEX** (no cameras given) on all K views, and on view 0 alone; **DLT** (confidence-
+Methods: **FLEX** (no cameras given) on all K views, and on view 0 alone; **FLEX + refinement**:
+the network's answer refined against every view's 2D keypoints (`flex2anim.refine`, the default of
+`flex2anim run`: cameras, focal lengths and body estimated together, no camera given, default focal
+1.0 as the start; "Focal err" is its mean |estimated / true − 1|); **DLT** (confidence-
 weighted linear triangulation) with the exact cameras (the calibrated upper bound), with cameras
 perturbed by 3 % and 4 % (rotation off by N(0, σ) rad about a random axis, centre off by N(0, σ·d)
 per axis, one draw per camera), and with cameras estimated from the 2D keypoints alone (essential
@@ -184,7 +187,7 @@ def main() -> None:
         command += ["--quick"] if args.quick else ["--clips", str(args.clips)]
         if demo.is_dir():
             command += ["--pose2sim", str(demo)]
-        out, seconds, problem = run_command(command, timeout=1500)
+        out, seconds, problem = run_command(command, timeout=3600)
         report = Path(tmp) / "eval.md"
         text = f"## Accuracy against the alternatives\n\n```\n{display(command).replace(tmp, 'eval-out')}\n```\n\n"
         if report.is_file():
@@ -202,7 +205,7 @@ def main() -> None:
                   ("--data", str(mocap / "reactidle"), "--batches", "3" if quick else "10"), 600),
         Benchmark("Training speed", "benchmarks/train_speed.py", ("--steps", "2" if quick else "8"), 900),
         Benchmark("Inference speed and memory", "benchmarks/inference_speed.py",
-                  ("--skip-long",) if quick else ("--frames", "1000", "--long-frames", "100000"), 900),
+                  ("--skip-long",) if quick else ("--frames", "1000", "--long-frames", "100000", "--repeats", "2"), 1800),
         Benchmark("Foot skate and floor penetration before and after clean-up", "benchmarks/cleanup_figures.py",
                   ("--clips", "2" if quick else "8"), 900),
     ]
