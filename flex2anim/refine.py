@@ -835,11 +835,11 @@ def _blend(out: dict, result: dict, window: tuple[int, int, int, int], frames: i
     linearly (rotations re-orthonormalised)."""
     start, end, _, _ = window
     if out["local"] is None:
-        out["local"] = np.empty((frames,) + result["local"].shape[1:], dtype=np.float32)
-        out["root_rot_cam"] = np.empty((views, frames, 3, 3), dtype=np.float32)
-        out["root_pos_cam"] = np.empty((views, frames, 3), dtype=np.float64)
-        out["cam_rot"] = np.empty((views, frames, 3, 3), dtype=np.float64)
-        out["cam_pos"] = np.empty((views, frames, 3), dtype=np.float64)
+        out["local"] = np.zeros((frames,) + result["local"].shape[1:], dtype=np.float32)
+        out["root_rot_cam"] = np.zeros((views, frames, 3, 3), dtype=np.float32)
+        out["root_pos_cam"] = np.zeros((views, frames, 3), dtype=np.float64)
+        out["cam_rot"] = np.zeros((views, frames, 3, 3), dtype=np.float64)
+        out["cam_pos"] = np.zeros((views, frames, 3), dtype=np.float64)
         out["_filled"] = 0
     filled = out["_filled"]
     overlap = max(0, filled - start)
