@@ -313,3 +313,19 @@ def test_image_sizes_are_stored_in_npz_and_json_outputs(tmp_path: Path, standin:
     assert arrays["image_size_estimated"].tolist() == [False, True]
     document = json.loads((tmp_path / "motion.json").read_text())
     assert document["image_sizes"] == [[WIDTH, HEIGHT]] * 2 and document["image_size_estimated"] == [False, True]
+
+
+def test_refinement_options_and_summary(tmp_path, capsys, standin):
+    clip = _write(tmp_path / "clip.json", _clip_json(frames=20))
+    code, _, err = _run([str(clip), "-o", str(tmp_path / "a.npz"), "--rig", "static", "--refine-iterations", "20"], capsys)
+    assert code == 0, err
+    lines = [line for line in err.splitlines() if "median reprojection" in line]
+    assert len(lines) == 2 and all("static, focal" in line for line in lines)  # one line per view
+    refined = np.load(tmp_path / "a.npz")
+    assert list(refined["rig"]) == ["static", "static"] and np.all(np.isfinite(refined["reprojection_px"]))
+    code, _, err = _run([str(clip), "-o", str(tmp_path / "b.npz"), "--no-refine"], capsys)
+    assert code == 0 and "median reprojection" not in err
+    raw = np.load(tmp_path / "b.npz")
+    assert list(raw["rig"]) == ["", ""] and np.isnan(raw["reprojection_px"]).all()
+    code, _, err = _run([str(clip), "-o", str(tmp_path / "c.npz"), "--rig", "static,wobbly"], capsys)
+    assert code == 2 and "rig must be one of" in err and not (tmp_path / "c.npz").exists()

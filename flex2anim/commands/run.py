@@ -125,6 +125,7 @@ def refine_options_from_cli(rig: str, iterations: int | None, seconds: float | N
     settings: dict = {"rig": rigs[0] if len(rigs) == 1 else rigs, "focal_fixed": focal_given, "time_budget": seconds}
     if iterations is not None:
         settings["iterations"] = iterations
+        settings["calibration_iterations"] = 3 * iterations
     return RefineOptions(**settings)
 
 
@@ -270,7 +271,7 @@ def write_outputs(
 @click.option("--rig", default="auto", show_default=True,
               help="Refinement camera model: auto, static or moving; one for all views or one per view comma-separated.")
 @click.option("--refine-iterations", type=int, default=None, metavar="N",
-              help="Refinement optimisation steps (default 200).")
+              help="Refinement optimisation steps of the body fit (default 200; the calibration stage takes 3 times as many).")
 @click.option("--refine-time", type=float, default=None, metavar="SECONDS", help="Refinement time budget per clip.")
 @click.option("--preview", type=click.Path(path_type=Path), help="Also render a preview (.png contact sheet, .gif/.mp4 animation).")
 def run(inputs: tuple[Path, ...], outputs: tuple[Path, ...], out_dir: Path | None, formats: str | None,
