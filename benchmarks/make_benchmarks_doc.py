@@ -7,7 +7,8 @@ side-by-side, read from the results file its script wrote (the command and date 
 it); each command is shown above its output so that anyone can rerun it.  A missing or failing
 benchmark script is reported as such instead of its figures.
 
-    python benchmarks/make_benchmarks_doc.py [--clips 4] [--quick] [--out docs/benchmarks.md]
+    python benchmarks/make_benchmarks_doc.py [--clips 4] [--views 1,2,3,4,8] [--quick] [--out docs/benchmarks.md]
+        [--eval-dir DIR]   # reuse the report of an evaluation already run with the command shown
 """
 
 from __future__ import annotations
@@ -168,6 +169,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--clips", type=int, default=4, help="mocap clips of the evaluation")
     parser.add_argument("--quick", action="store_true", help="eval --quick and short benchmark runs (a smoke test)")
+    parser.add_argument("--views", help="view counts of the evaluation (flex2anim eval --views), default its own")
+    parser.add_argument("--eval-dir", type=Path,
+                        help="reuse eval.md of this folder, written by the evaluation command the page shows, instead of running it")
     parser.add_argument("--out", type=Path, default=REPO / "docs" / "benchmarks.md")
     parser.add_argument("--peer-results", type=Path, default=REPO / "benchmarks" / "results" / "peer_pose2sim.json",
                         help="results file of benchmarks/peer_pose2sim.py")
@@ -185,14 +189,21 @@ def main() -> None:
         command = [sys.executable, "-m", "flex2anim", "eval", "--data", str(mocap / "bandai"), "--data", str(mocap / "reactidle"),
                    "--seed", "0", "--out-dir", tmp, "--device", "cpu"]
         command += ["--quick"] if args.quick else ["--clips", str(args.clips)]
+        if args.views:
+            command += ["--views", args.views]
         if demo.is_dir():
             command += ["--pose2sim", str(demo)]
-        out, seconds, problem = run_command(command, timeout=3600)
-        report = Path(tmp) / "eval.md"
+        if args.eval_dir is None:
+            out, seconds, problem = run_command(command, timeout=3600)
+            report = Path(tmp) / "eval.md"
+            timing = f"({seconds:.0f} s.)"
+        else:
+            report, problem = args.eval_dir / "eval.md", "no eval.md in --eval-dir"
+            timing = "(Run separately with this command; its report is reused here.)"
         text = f"## Accuracy against the alternatives\n\n```\n{display(command).replace(tmp, 'eval-out')}\n```\n\n"
         if report.is_file():
             body = report.read_text().split("\n", 2)[2]  # drop the report's own title
-            text += f"({seconds:.0f} s.)\n\n{EVAL_NOTES}\n{body}"
+            text += f"{timing}\n\n{EVAL_NOTES}\n{body}"
         else:
             text += f"The evaluation did not produce its report ({problem}).\n"
         sections.append(text.replace("## Real recording", "### Real recording"))
