@@ -1,0 +1,99 @@
+"""2D person detection on video frames, behind one small seam.
+
+A :class:`Detector` turns the upright RGB frames of one video into ``(T, N, 3)`` pixel
+keypoints (``x, y`` top-left origin, y down; confidence ``c`` in ``[0, 1]``, ``c = 0`` missing)
+in one of the project's layouts (:data:`flex2anim.keypoints.layouts.LAYOUTS`), one person per
+frame. Everything downstream (subject checks, project JSON, ``run``) sees only that array, so
+another detector (e.g. RTMPose through rtmlib with a model file the user has) is one more class
+registered in :data:`DETECTORS`.
+
+The shipped detector is MediaPipe Pose (BlazePose "full", 33 landmarks, layout ``mediapipe33``)
+through mediapipe 0.10.14's legacy ``solutions.pose`` API, whose wheel carries the pose
+detection and landmark models: nothing is downloaded. In video mode it detects the person once
+and then tracks it from frame to frame (the previous frame's landmarks give the next region of
+interest), which keeps it on one person; :mod:`flex2anim.video.subject` makes sure that person
+is the main subject.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Iterable, Protocol
+
+import numpy as np
+
+from flex2anim.errors import InputError
+from flex2anim.video import require_extra
+
+#: Landmarks further than this fraction of the image size outside the frame are marked missing
+#: (MediaPipe extrapolates off-image joints; the project rejects keypoints far outside).
+OFF_IMAGE_MARGIN = 0.05
+
+
+class Detector(Protocol):
+    """Frames of one video -> one person's keypoints per frame."""
+
+    name: str
+    layout: str
+
+    def detect(self, frames: Iterable[np.ndarray], width: int, height: int,
+               progress: Callable[[int], None] | None = None) -> np.ndarray:
+        """``(T, N, 3)`` pixel keypoints of the RGB ``(height, width, 3)`` uint8 ``frames``;
+        ``progress`` is called with 1 after each frame."""
+        ...
+
+
+class MediaPipePose:
+    """MediaPipe Pose (legacy ``solutions.pose``), model complexity 1 (the shipped "full" model).
+
+    Args:
+        min_detection_confidence: person detector threshold.
+        min_tracking_confidence: below this landmark-tracking score the person is detected anew.
+    """
+
+    name = "mediapipe"
+    layout = "mediapipe33"
+
+    def __init__(self, min_detection_confidence: float = 0.5, min_tracking_confidence: float = 0.5) -> None:
+        require_extra("mediapipe")
+        self.min_detection_confidence = min_detection_confidence
+        self.min_tracking_confidence = min_tracking_confidence
+
+    def detect(self, frames: Iterable[np.ndarray], width: int, height: int,
+               progress: Callable[[int], None] | None = None) -> np.ndarray:
+        from mediapipe.python.solutions import pose as mp_pose
+
+        out = []
+        with mp_pose.Pose(static_image_mode=False, model_complexity=1, smooth_landmarks=True,
+                          min_detection_confidence=self.min_detection_confidence,
+                          min_tracking_confidence=self.min_tracking_confidence) as model:
+            for frame in frames:
+                result = model.process(frame)
+                out.append(landmarks_to_pixels(result.pose_landmarks, width, height))
+                if progress is not None:
+                    progress(1)
+        return np.stack(out) if out else np.zeros((0, 33, 3))
+
+
+def landmarks_to_pixels(landmarks, width: int, height: int) -> np.ndarray:
+    """``(33, 3)`` pixels and confidence (``visibility``) of a MediaPipe landmark list (all 0 for
+    ``None``); landmarks beyond :data:`OFF_IMAGE_MARGIN` outside the image are missing."""
+    out = np.zeros((33, 3))
+    if landmarks is None:
+        return out
+    for j, mark in enumerate(landmarks.landmark):
+        out[j] = (mark.x * width, mark.y * height, min(max(mark.visibility, 0.0), 1.0))
+    outside = ((out[:, 0] < -OFF_IMAGE_MARGIN * width) | (out[:, 0] > (1 + OFF_IMAGE_MARGIN) * width)
+               | (out[:, 1] < -OFF_IMAGE_MARGIN * height) | (out[:, 1] > (1 + OFF_IMAGE_MARGIN) * height))
+    out[outside | (out[:, 2] <= 0)] = 0.0
+    return out
+
+
+#: Detector name -> factory.
+DETECTORS: dict[str, Callable[[], Detector]] = {"mediapipe": MediaPipePose}
+
+
+def make_detector(name: str) -> Detector:
+    """A detector by its name in :data:`DETECTORS`."""
+    if name not in DETECTORS:
+        raise InputError(f"unknown detector {name!r} (known: {', '.join(DETECTORS)})")
+    return DETECTORS[name]()
