@@ -23,6 +23,7 @@ import numpy as np
 
 from flex2anim.errors import InputError
 from flex2anim.video import require_extra
+from flex2anim.video.subject import continues, crop_box, torso
 
 #: Landmarks further than this fraction of the image size outside the frame are marked missing
 #: (MediaPipe extrapolates off-image joints; the project rejects keypoints far outside).
@@ -60,18 +61,50 @@ class MediaPipePose:
 
     def detect(self, frames: Iterable[np.ndarray], width: int, height: int,
                progress: Callable[[int], None] | None = None) -> np.ndarray:
+        """See :class:`Detector`; the track is kept on the main subject (:mod:`flex2anim.video.subject`)."""
         from mediapipe.python.solutions import pose as mp_pose
 
-        out = []
-        with mp_pose.Pose(static_image_mode=False, model_complexity=1, smooth_landmarks=True,
-                          min_detection_confidence=self.min_detection_confidence,
-                          min_tracking_confidence=self.min_tracking_confidence) as model:
-            for frame in frames:
-                result = model.process(frame)
-                out.append(landmarks_to_pixels(result.pose_landmarks, width, height))
-                if progress is not None:
-                    progress(1)
-        return np.stack(out) if out else np.zeros((0, 33, 3))
+        settings = dict(model_complexity=1, min_detection_confidence=self.min_detection_confidence)
+        with mp_pose.Pose(static_image_mode=False, smooth_landmarks=True,
+                          min_tracking_confidence=self.min_tracking_confidence, **settings) as tracker, \
+                mp_pose.Pose(static_image_mode=True, **settings) as single:
+            return follow_subject(
+                frames, lambda image: tracker.process(image).pose_landmarks,
+                lambda image: single.process(image).pose_landmarks, width, height, self.layout, progress,
+            )
+
+
+Landmarks = Callable[[np.ndarray], object]
+
+
+def follow_subject(frames: Iterable[np.ndarray], track: Landmarks, redetect: Landmarks, width: int, height: int,
+                   layout: str, progress: Callable[[int], None] | None = None) -> np.ndarray:
+    """``(T, 33, 3)`` pixel keypoints of the main subject (:mod:`flex2anim.video.subject`).
+
+    Args:
+        frames: RGB ``(height, width, 3)`` images.
+        track: the video-mode model, image -> MediaPipe landmark list or ``None``.
+        redetect: the single-image model, used on a crop when ``track`` jumps off the subject.
+    """
+    out: list[np.ndarray] = []
+    last: np.ndarray | None = None
+    gap = 0
+    for image in frames:
+        pose = landmarks_to_pixels(track(image), width, height)
+        if last is not None and np.any(pose[:, 2] > 0) and not continues(last, pose, layout, gap):
+            x0, y0, x1, y1 = crop_box(last, width, height)
+            pose = landmarks_to_pixels(redetect(np.ascontiguousarray(image[y0:y1, x0:x1])), x1 - x0, y1 - y0)
+            pose[pose[:, 2] > 0, :2] += (x0, y0)
+            if not continues(last, pose, layout, gap):
+                pose = np.zeros_like(pose)
+        if torso(pose, layout) is not None:
+            last, gap = pose, 0
+        else:
+            gap += 1
+        out.append(pose)
+        if progress is not None:
+            progress(1)
+    return np.stack(out) if out else np.zeros((0, 33, 3))
 
 
 def landmarks_to_pixels(landmarks, width: int, height: int) -> np.ndarray:

@@ -1,0 +1,286 @@
+"""Synchronising views recorded without a shared clock, from the 2D keypoints alone.
+
+Each view is a :class:`Track`: ``(T_k, N, 3)`` pixel keypoints at its own frame rate. The views
+are brought to one rate (the highest; lower ones are linearly interpolated in time), then for
+every pair of views the time lag that makes them one consistent multi-view recording is found:
+
+* the cameras stand still and see one person, so at the right lag every joint of every shared
+  frame is a correspondence of one rigid two-view geometry: ``x_b^T F x_a = 0`` for a single
+  fundamental matrix ``F``. At a wrong lag the poses differ and no ``F`` fits them all;
+* score of a lag: fit ``F`` to all those correspondences (normalised eight-point algorithm,
+  refitted ``TRIM_ROUNDS`` times on the ``KEEP`` best-fitting fraction, so that detector errors
+  such as a left/right label swap do not count) and take the RMS-of-median Sampson distance in
+  normalised image units; lags are tried while the views overlap by at least ``MIN_OVERLAP`` of
+  the shorter one and share ``MIN_POINTS`` correspondences; the best lag is refined to a
+  fraction of a frame by a parabola through its neighbours;
+* pair confidence: ``1 - e1 / e2`` in ``[0, 1]``, ``e1`` the best score and ``e2`` the best one
+  more than ``PEAK_EXCLUSION`` frames from it (how clearly the best lag wins);
+* the offsets of all views at once: weighted least squares over the pairwise lags (weights: the
+  pair confidences), view 0 fixed at 0, so that one poor pair is outvoted by the others; each
+  view's confidence is the largest confidence among its pairs.
+
+An offset ``o_k`` (seconds) means view ``k``'s frame 0 shows the moment view 0 shows at time
+``o_k`` (positive: view ``k`` started later). The views are then cut to the span all of them
+cover and resampled onto one timeline (:func:`align_tracks`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from flex2anim.errors import InputError
+from flex2anim.keypoints.clip import KeypointClip, View, validate_clip
+
+#: Lags are tried while two views overlap by at least this fraction of the shorter one.
+MIN_OVERLAP = 0.5
+#: A lag is scored when the views share at least this many joint correspondences.
+MIN_POINTS = 30
+#: Fraction of correspondences kept in each refit of the fundamental matrix.
+KEEP = 0.7
+TRIM_ROUNDS = 2
+#: The runner-up lag is sought this many frames (or more) away from the best lag.
+PEAK_EXCLUSION = 3
+#: Views longer than this many times the shortest are refused (not the same take).
+MAX_LENGTH_RATIO = 3.0
+#: The synchronised span must cover at least this fraction of the shortest view.
+MIN_COMMON_FRACTION = 0.25
+
+
+@dataclass(frozen=True)
+class Track:
+    """One view before synchronisation.
+
+    Attributes:
+        name: view name.
+        keypoints: ``(T, N, 3)`` pixel ``x, y`` and confidence (``c = 0`` missing).
+        fps: the view's own frame rate.
+        width, height: image size in pixels.
+    """
+
+    name: str
+    keypoints: np.ndarray
+    fps: float
+    width: int
+    height: int
+
+    @property
+    def duration(self) -> float:
+        """Seconds."""
+        return len(self.keypoints) / self.fps
+
+
+@dataclass(frozen=True)
+class SyncResult:
+    """Offsets found (or given) and the views cut to their common span.
+
+    Attributes:
+        offsets: per view, seconds (module docstring); view 0 is 0.
+        confidence: per view in ``[0, 1]`` (1 for view 0 and for given offsets); NaN when unknown.
+        fps: the common frame rate.
+        clip: the synchronised clip (all views on one timeline, equal length).
+        start: seconds of view 0's time at which the clip's frame 0 lies.
+    """
+
+    offsets: tuple[float, ...]
+    confidence: tuple[float, ...]
+    fps: float
+    clip: KeypointClip
+    start: float
+
+
+def tracks_of_clip(clip: KeypointClip) -> list[Track]:
+    """The views of a (synchronous-looking) clip as tracks at the clip's rate."""
+    return [Track(v.name, v.keypoints, clip.fps, v.width, v.height) for v in clip.views]
+
+
+def check_lengths(tracks: Sequence[Track], source: str | None = None) -> None:
+    """Refuse views whose durations differ by more than :data:`MAX_LENGTH_RATIO`."""
+    durations = [t.duration for t in tracks]
+    if max(durations) > MAX_LENGTH_RATIO * min(durations):
+        listing = ", ".join(f"{t.name} {t.duration:.1f} s" for t in tracks)
+        raise InputError(f"views of wildly different lengths ({listing}): not one take? cut them to the same action", source)
+
+
+def resample(keypoints: np.ndarray, fps: float, times: np.ndarray) -> np.ndarray:
+    """``(len(times), N, 3)`` keypoints at ``times`` (seconds of the view's own clock).
+
+    Linear in time between the two neighbouring frames; ``c`` is the smaller of theirs, and a
+    time with either neighbour missing, or outside the view, is missing.
+    """
+    position = np.asarray(times, dtype=np.float64) * fps
+    low = np.floor(position + 1e-9).astype(int)
+    frac = np.clip(position - low, 0.0, 1.0)[:, None]
+    count = len(keypoints)
+    inside = (low >= 0) & (low <= count - 1) & (position <= count - 1 + 1e-9)
+    a = keypoints[np.clip(low, 0, count - 1)]
+    b = keypoints[np.clip(low + 1, 0, count - 1)]
+    out = np.empty((len(position),) + keypoints.shape[1:])
+    out[..., :2] = (1 - frac[..., None]) * a[..., :2] + frac[..., None] * b[..., :2]
+    exact = frac[:, 0] < 1e-9
+    conf = np.where(exact[:, None], a[..., 2], np.minimum(a[..., 2], b[..., 2]))
+    out[..., 2] = np.where(inside[:, None], conf, 0.0)
+    out[out[..., 2] <= 0] = 0.0
+    return out
+
+
+def _hartley(points: np.ndarray) -> np.ndarray:
+    """``(3, 3)`` similarity moving ``(M, 2)`` points to their centroid, mean distance sqrt(2)."""
+    centre = points.mean(axis=0)
+    scale = np.sqrt(2.0) / max(float(np.linalg.norm(points - centre, axis=1).mean()), 1e-9)
+    return np.array([[scale, 0.0, -scale * centre[0]], [0.0, scale, -scale * centre[1]], [0.0, 0.0, 1.0]])
+
+
+def epipolar_error(a: np.ndarray, b: np.ndarray) -> float:
+    """How well one fundamental matrix explains ``(M, 2)`` pixel correspondences ``a`` <-> ``b``:
+    the square root of the median Sampson distance after trimmed refits (module docstring),
+    in normalised image units."""
+    ha = np.c_[a, np.ones(len(a))] @ _hartley(a).T
+    hb = np.c_[b, np.ones(len(b))] @ _hartley(b).T
+    rows = np.einsum("ni,nj->nij", hb, ha).reshape(-1, 9)
+    use = np.ones(len(rows), dtype=bool)
+    for _ in range(TRIM_ROUNDS + 1):
+        _, vectors = np.linalg.eigh(rows[use].T @ rows[use])
+        u, s, vt = np.linalg.svd(vectors[:, 0].reshape(3, 3))
+        fundamental = u @ np.diag([s[0], s[1], 0.0]) @ vt
+        fa, fb = ha @ fundamental.T, hb @ fundamental
+        error = np.sum(hb * fa, axis=1) ** 2 / np.maximum(fa[:, 0] ** 2 + fa[:, 1] ** 2 + fb[:, 0] ** 2 + fb[:, 1] ** 2, 1e-12)
+        use = error <= np.quantile(error, KEEP)
+    return float(np.sqrt(np.median(error)))
+
+
+def lag_errors(a: np.ndarray, b: np.ndarray, lags: np.ndarray) -> np.ndarray:
+    """:func:`epipolar_error` of keypoints ``a`` ``(Ta, N, 3)`` and ``b`` ``(Tb, N, 3)`` for each lag
+    (``b[i]`` against ``a[i + lag]``); NaN where fewer than ``MIN_POINTS`` joints are shared."""
+    errors = np.full(len(lags), np.nan)
+    for index, lag in enumerate(lags):
+        start_a, start_b = max(int(lag), 0), max(-int(lag), 0)
+        length = min(len(a) - start_a, len(b) - start_b)
+        if length < 1:
+            continue
+        x, y = a[start_a:start_a + length], b[start_b:start_b + length]
+        both = (x[..., 2] > 0) & (y[..., 2] > 0)
+        if both.sum() >= MIN_POINTS:
+            errors[index] = epipolar_error(x[..., :2][both], y[..., :2][both])
+    return errors
+
+
+def pair_lag(a: np.ndarray, b: np.ndarray) -> tuple[float, float, float]:
+    """``(lag, error, confidence)`` lining up keypoints ``b`` on ``a``: ``b[i]`` matches
+    ``a[i + lag]`` (frames, sub-frame). Lag NaN and confidence 0 when nothing overlaps enough."""
+    shortest = min(len(a), len(b))
+    overlap = max(int(np.ceil(MIN_OVERLAP * shortest)), 2)
+    lags = np.arange(-(len(b) - overlap), len(a) - overlap + 1)
+    errors = lag_errors(a, b, lags)
+    if not np.any(np.isfinite(errors)):
+        return float("nan"), float("nan"), 0.0
+    best = int(np.nanargmin(errors))
+    low = float(errors[best])
+    far = (np.abs(lags - lags[best]) > PEAK_EXCLUSION) & np.isfinite(errors)
+    runner = float(np.min(errors[far])) if np.any(far) else np.inf
+    confidence = float(np.clip(1.0 - low / runner, 0.0, 1.0)) if np.isfinite(runner) and runner > 0 else 0.0
+    shift = 0.0
+    if 0 < best < len(errors) - 1 and np.isfinite(errors[best - 1]) and np.isfinite(errors[best + 1]):
+        left, right = errors[best - 1], errors[best + 1]
+        curvature = left - 2 * low + right
+        if curvature > 0:
+            shift = float(np.clip(0.5 * (left - right) / curvature, -0.5, 0.5))
+    return float(lags[best]) + shift, low, confidence
+
+
+def estimate_offsets(tracks: Sequence[Track]) -> tuple[np.ndarray, np.ndarray, float]:
+    """``(offsets (K,) seconds, confidence (K,), common fps)`` (module docstring)."""
+    fps = max(t.fps for t in tracks)
+    signals = [resample(t.keypoints, t.fps, np.arange(int(np.floor((len(t.keypoints) - 1) / t.fps * fps + 1e-6)) + 1) / fps)
+               for t in tracks]
+    count = len(tracks)
+    rows, targets, weights = [], [], []
+    confidence = np.zeros(count)
+    confidence[0] = 1.0
+    for i in range(count):
+        for j in range(i + 1, count):
+            lag, _, conf = pair_lag(signals[i], signals[j])
+            if not np.isfinite(lag) or conf <= 0:
+                continue
+            row = np.zeros(count)
+            row[j], row[i] = 1.0, -1.0
+            rows.append(row)
+            targets.append(lag / fps)
+            weights.append(conf)
+            confidence[i], confidence[j] = max(confidence[i], conf), max(confidence[j], conf)
+    anchor = np.zeros(count)
+    anchor[0] = 1.0
+    system = np.array(rows + [anchor]) if rows else anchor[None]
+    weight = np.sqrt(np.array(weights + [1.0]))
+    goal = np.array(targets + [0.0])
+    offsets, *_ = np.linalg.lstsq(system * weight[:, None], goal * weight, rcond=None)
+    solved = np.abs(system[:-1]).sum(axis=0) > 0 if rows else np.zeros(count, dtype=bool)
+    solved[0] = True
+    if not solved.all():
+        names = ", ".join(t.name for t, ok in zip(tracks, solved) if not ok)
+        raise InputError(f"cannot synchronise {names}: too little shared motion with the other views (give --sync offsets)")
+    return offsets, confidence, fps
+
+
+def align_tracks(tracks: Sequence[Track], offsets: Sequence[float], fps: float, layout: str, source: str = "") -> tuple[KeypointClip, float]:
+    """Cut the tracks to the span they all cover and resample them onto one ``fps`` timeline.
+
+    Returns the validated clip and the start of its frame 0 in view 0's time (seconds).
+    """
+    offsets = np.asarray(offsets, dtype=np.float64)
+    start = float(max(o for o in offsets))
+    end = float(min(o + (len(t.keypoints) - 1) / t.fps for t, o in zip(tracks, offsets)))
+    frames = int(np.floor((end - start) * fps + 1e-6)) + 1 if end >= start else 0
+    shortest = min(len(t.keypoints) / t.fps for t in tracks)
+    if frames < 2 or frames / fps < MIN_COMMON_FRACTION * shortest:
+        raise InputError(f"after synchronisation the views share only {max(end - start, 0.0):.2f} s (offsets "
+                         f"{', '.join(f'{o:+.3f}' for o in offsets)} s)", source or None)
+    times = start + np.arange(frames) / fps
+    views = tuple(View(t.name, t.width, t.height, resample(t.keypoints, t.fps, times - o)) for t, o in zip(tracks, offsets))
+    return validate_clip(KeypointClip(fps=fps, layout=layout, views=views, source=source)), start
+
+
+def parse_offsets(text: str, tracks: Sequence[Track]) -> np.ndarray:
+    """``--sync`` offsets: one per view, comma-separated, seconds (``0.117``) or frames of that
+    view (``7f``); relative to view 0 (its own value is subtracted)."""
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) != len(tracks):
+        raise InputError(f"--sync gives {len(parts)} offsets for {len(tracks)} views")
+    values = []
+    for part, track in zip(parts, tracks):
+        try:
+            values.append(float(part[:-1]) / track.fps if part.lower().endswith("f") else float(part))
+        except ValueError:
+            raise InputError(f"--sync offset {part!r} is not a number of seconds or frames (e.g. 0.25 or 15f)") from None
+    offsets = np.array(values)
+    if not np.all(np.isfinite(offsets)):
+        raise InputError("--sync offsets must be finite")
+    return offsets - offsets[0]
+
+
+def synchronise(tracks: Sequence[Track], layout: str, mode: str = "auto", source: str = "") -> SyncResult:
+    """Synchronise ``tracks`` by ``mode``: ``"auto"`` (estimated), ``"none"`` (all start together,
+    cut to the shortest) or comma-separated offsets (:func:`parse_offsets`)."""
+    if not tracks:
+        raise InputError("no views to synchronise", source or None)
+    check_lengths(tracks, source or None)
+    if mode == "auto" and len(tracks) > 1:
+        offsets, confidence, fps = estimate_offsets(tracks)
+    else:
+        fps = max(t.fps for t in tracks)
+        offsets = np.zeros(len(tracks)) if mode in ("none", "auto") else parse_offsets(mode, tracks)
+        confidence = np.ones(len(tracks))
+    clip, start = align_tracks(tracks, offsets, fps, layout, source)
+    return SyncResult(tuple(float(o) for o in offsets), tuple(float(c) for c in confidence), fps, clip, start)
+
+
+def describe(result: SyncResult, names: Sequence[str]) -> list[str]:
+    """One line per view: offset in seconds and frames, and confidence."""
+    lines = []
+    for name, offset, conf in zip(names, result.offsets, result.confidence):
+        level = "high" if conf >= 0.5 else "medium" if conf >= 0.2 else "low"
+        lines.append(f"{name}: {offset:+.3f} s ({offset * result.fps:+.1f} frames at {result.fps:g} fps), "
+                     f"confidence {conf:.2f} ({level})")
+    return lines
