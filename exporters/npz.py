@@ -247,11 +247,17 @@ def _file_arrays(
 
 
 def write_npz(
-    motion: Motion, path: str | Path, image_sizes: Any | None = None, image_size_estimated: Any | None = None
+    motion: Motion, path: str | Path, image_sizes: Any | None = None, image_size_estimated: Any | None = None,
+    sync_offsets: Any | None = None, sync_confidence: Any | None = None,
 ) -> None:
     """Write ``motion`` as a compressed ``.npz`` of :func:`motion_to_arrays` (atomically), with the
-    optional per-view ``image_sizes`` ``(K, 2)`` and ``image_size_estimated`` ``(K,)``."""
+    optional per-view ``image_sizes`` ``(K, 2)`` and ``image_size_estimated`` ``(K,)``, and with
+    ``sync_offsets`` (``(K,)`` seconds per view, :mod:`flex2anim.sync`) and ``sync_confidence``
+    (``(K,)`` in ``[0, 1]``) the keys ``sync_offsets`` and ``sync_confidence``."""
     arrays = _file_arrays(motion, image_sizes, image_size_estimated)
+    if sync_offsets is not None:
+        arrays["sync_offsets"] = np.asarray(sync_offsets, dtype=np.float64)
+        arrays["sync_confidence"] = np.asarray(sync_confidence, dtype=np.float64)
     with atomic_write(path, "wb") as handle:
         np.savez_compressed(handle, **arrays)
 

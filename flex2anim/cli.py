@@ -14,7 +14,8 @@ from flex2anim.errors import InputError
 
 #: command name -> (module in flex2anim.commands, function, one-line help)
 COMMANDS: dict[str, tuple[str, str, str]] = {
-    "run": ("run", "run", "Reconstruct animation files (BVH, GLB, NPZ, JSON) from multi-view 2D keypoints."),
+    "run": ("run", "run", "Reconstruct animation files (BVH, GLB, NPZ, JSON) from multi-view 2D keypoints or videos."),
+    "detect": ("detect", "detect", "Detect 2D keypoints in videos (MediaPipe Pose) and write the project keypoint JSON."),
     "convert": ("keypoints", "convert", "Convert any supported keypoint input to the project's keypoint JSON."),
     "inspect": ("keypoints", "inspect", "Print views, frames, fps, layout and missing-joint rates of an input."),
     "train": ("train", "train", "Train a FLEX model on mocap (BVH) folders."),

@@ -23,7 +23,7 @@ import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Callable
 
 import matplotlib
 
@@ -191,7 +191,8 @@ def _box(figure: Figure, axes: plt.Axes) -> tuple[int, int, int, int]:
     return int(x0 * width), int((1 - y1) * height), int(x1 * width), int((1 - y0) * height)
 
 
-def render_contact_sheet(motion: Motion, keypoints: "KeypointClip | None", path: str | Path, frames: int = 6) -> ContactSheet:
+def render_contact_sheet(motion: Motion, keypoints: "KeypointClip | None", path: str | Path, frames: int = 6,
+                         background: Callable[[int, int], np.ndarray] | None = None) -> ContactSheet:
     """Render the contact sheet of ``motion`` (see the module docstring) to the PNG ``path``.
 
     Args:
@@ -201,6 +202,8 @@ def render_contact_sheet(motion: Motion, keypoints: "KeypointClip | None", path:
             by name, else by order.
         path: output ``.png``, written atomically.
         frames: how many evenly spaced frames to show.
+        background: ``(view index, frame) -> (height, width, 3)`` RGB image drawn under that
+            view's panel (the video frame), or ``None``.
     """
     path = Path(path)
     if path.suffix.lower() != ".png":
@@ -225,6 +228,8 @@ def render_contact_sheet(motion: Motion, keypoints: "KeypointClip | None", path:
                 axes = figure.add_subplot(grid[row, column])
                 points = joints[row, frame]
                 valid = points[:, 2] > 0
+                if background is not None:
+                    axes.imshow(background(row, int(frame)), extent=(0, view.width, view.height, 0), interpolation="bilinear")
                 _draw_bones_2d(axes, points, valid, KEYPOINT_COLOUR, 1.5)
                 axes.scatter(points[valid, 0], points[valid, 1], s=6, color=KEYPOINT_COLOUR, zorder=3)
                 if camera is not None and in_camera is not None:

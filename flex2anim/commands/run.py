@@ -19,19 +19,25 @@ import re
 import shutil
 import sys
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Iterable
 
 import click
 
 from flex2anim.commands.output_paths import check_output_paths, sigterm_as_exit
+from flex2anim.commands.detect import check_outputs_free, sync_option
 from flex2anim.errors import InputError
 
 if TYPE_CHECKING:
+    from typing import Callable
+
+    import numpy as np
+
     from flex2anim.inference import Reconstruction
     from flex2anim.keypoints import KeypointClip
     from flex2anim.refine import RefineOptions
+    from flex2anim.sync import SyncResult
 
 #: Extension (lower case, no dot) -> what it is.
 FORMATS: dict[str, str] = {
@@ -105,6 +111,52 @@ def plan_jobs(
         raise InputError("the same output file is named twice")
     check_output_paths([p for job in jobs for p in job.outputs], inputs)
     return jobs
+
+
+def load_clips(jobs: list[ClipJob], layout: str | None, fps: float | None, width: int | None, height: int | None,
+               view_names: list[str] | None, sequence: str | None, sync_mode: str | None, keypoints_out: Path | None
+               ) -> tuple[list["KeypointClip"], list["SyncResult | None"], "Callable[[int, int], np.ndarray] | None"]:
+    """The clips of the jobs, synchronised by ``sync_mode``, with their sync results (``None``
+    where not synchronised) and, for videos, the frame lookup for previews.
+
+    Videos (all INPUTs, one clip) are detected (:mod:`flex2anim.video`) and synchronised
+    (default ``auto``); keypoint inputs are read and synchronised only when ``--sync`` asks.
+    """
+    from flex2anim.keypoints import load_keypoints
+    from flex2anim.sync import synchronise, tracks_of_clip
+    from flex2anim.video import is_video_path
+
+    inputs = [path for job in jobs for path in job.inputs]
+    videos = [path for path in inputs if is_video_path(path)]
+    if keypoints_out is not None:
+        if len(jobs) != 1:
+            raise InputError("--keypoints-out goes with -o (one clip)", keypoints_out)
+        if keypoints_out.suffix.lower() != ".json":
+            raise InputError("--keypoints-out must name a .json file", keypoints_out)
+        check_outputs_free([keypoints_out, *jobs[0].outputs], inputs)
+    if videos:
+        if len(videos) != len(inputs) or len(jobs) != 1:
+            raise InputError("videos form one clip: give only videos, with -o (not --out-dir)")
+        if layout is not None or width is not None or height is not None or fps is not None:
+            raise InputError("--layout, --width, --height and --fps are for keypoint files; videos tell their own")
+        from flex2anim.video.frames import frame_lookup
+        from flex2anim.video.tracks import detect_videos
+
+        tracks, infos = detect_videos(videos)
+        result = synchronise(tracks, "mediapipe33", sync_mode or "auto", source=", ".join(map(str, videos)))
+        return [result.clip], [result], frame_lookup(infos, result)
+    clips, syncs = [], []
+    for job in jobs:
+        clip = load_keypoints(job.inputs, layout=layout, fps=fps, width=width, height=height, view_names=view_names,
+                              sequence=sequence)
+        if sync_mode not in (None, "none"):
+            result = synchronise(tracks_of_clip(clip), clip.layout, sync_mode, source=clip.source)
+            clip = replace(result.clip, notes=clip.notes)
+            syncs.append(result)
+        else:
+            syncs.append(None)
+        clips.append(clip)
+    return clips, syncs, None
 
 
 def parse_focal(text: str) -> float | tuple[float, ...]:
@@ -204,11 +256,15 @@ def write_outputs(
     staging: _Staging,
     units: str,
     per_camera: bool,
+    sync: "SyncResult | None" = None,
+    background: "Callable[[int, int], np.ndarray] | None" = None,
 ) -> None:
     """Write one reconstruction to each output (staged), with per-camera variants when asked.
 
     BVH with ``per_camera``: also ``<stem>.<view>.bvh`` per view (:func:`flex2anim.world.camera_view_motion`);
     glTF with ``per_camera``: one animation per view and the camera nodes in the same file.
+    NPZ with ``sync``: also the view offsets and their confidence. PNG with ``background``: the
+    video frames under the keypoints (:func:`flex2anim.preview.render_contact_sheet`).
     """
     from exporters import write_motion
     from flex2anim.motion import camera_poses
@@ -228,12 +284,13 @@ def write_outputs(
             write_motion(motion, target, per_camera=per_camera, camera_poses=camera_poses(motion), focal=motion.cameras.focal,
                          image_sizes=[(view.width, view.height) for view in clip.views])
         elif fmt in ("npz", "json"):
+            extra = {"sync_offsets": sync.offsets, "sync_confidence": sync.confidence} if fmt == "npz" and sync else {}
             write_motion(motion, target, image_sizes=[(view.width, view.height) for view in clip.views],
-                         image_size_estimated=[view.size_estimated for view in clip.views])
+                         image_size_estimated=[view.size_estimated for view in clip.views], **extra)
         elif fmt == "png":
             from flex2anim.preview import render_contact_sheet
 
-            render_contact_sheet(motion, clip, target)
+            render_contact_sheet(motion, clip, target, background=background)
         else:
             from flex2anim.preview import render_animation
 
@@ -274,29 +331,34 @@ def write_outputs(
               help="Refinement optimisation steps of the body fit (default 200; the calibration stage takes 3 times as many).")
 @click.option("--refine-time", type=float, default=None, metavar="SECONDS", help="Refinement time budget per clip.")
 @click.option("--preview", type=click.Path(path_type=Path), help="Also render a preview (.png contact sheet, .gif/.mp4 animation).")
+@sync_option("Default: auto for videos, none for keypoint files.")
+@click.option("--keypoints-out", type=click.Path(path_type=Path), help="Also write the (synchronised) 2D keypoints as project JSON.")
 def run(inputs: tuple[Path, ...], outputs: tuple[Path, ...], out_dir: Path | None, formats: str | None,
         model_path: Path | None, device: str, units: str, fps: float | None, layout: str | None, width: int | None,
         height: int | None, view_names: str | None, sequence: str | None, focal: str | None, reference_view: str | None, root_motion: str, per_camera: bool,
         no_contact_smoothing: bool, no_foot_lock: bool, no_floor: bool, smooth_rotations: float,
         no_refine: bool, rig: str, refine_iterations: int | None, refine_time: float | None,
-        preview: Path | None) -> None:
-    """Reconstruct animation files from multi-view 2D keypoints.
+        preview: Path | None, sync_mode: str | None, keypoints_out: Path | None) -> None:
+    """Reconstruct animation files from multi-view 2D keypoints or videos.
 
-    INPUTS are keypoint files or folders. With -o, all INPUTS together are one clip (their views
+    INPUTS are keypoint files or folders, or videos (one view each: detected first, see
+    docs/video.md). With -o, all INPUTS together are one clip (their views
     in order), written to every -o file. With --out-dir, each INPUT is a clip of its own. Nothing
     is written unless every clip and every file succeeds. See docs/run.md.
 
     \b
       flex2anim run clip.json -o clip.bvh -o clip.glb --per-camera
       flex2anim run a.json b/ --out-dir out/ --format bvh,glb,png
+      flex2anim run cam01.mp4 cam02.mp4 cam03.mp4 -o clip.bvh --preview clip.png
     """
     from tqdm import tqdm
 
     from flex2anim.cleanup import CleanupOptions
     from flex2anim.commands.keypoints import parse_view_names
     from flex2anim.inference import RunOptions, load_flex_model, reconstruct, resolve_device
-    from flex2anim.keypoints import load_keypoints
+    from flex2anim.keypoints import write_project_json
     from flex2anim.normalize import DEFAULT_FOCAL
+    from flex2anim.sync import describe
 
     jobs = plan_jobs(inputs, outputs, out_dir, formats, preview)
     names = parse_view_names(view_names)
@@ -317,11 +379,8 @@ def run(inputs: tuple[Path, ...], outputs: tuple[Path, ...], out_dir: Path | Non
     with sigterm_as_exit():
         try:
             staging.prepare(p for job in jobs for p in job.outputs)
-            clips = [
-                load_keypoints(job.inputs, layout=layout, fps=fps, width=width, height=height, view_names=names,
-                               sequence=sequence)
-                for job in jobs
-            ]
+            clips, syncs, background = load_clips(jobs, layout, fps, width, height, names, sequence, sync_mode,
+                                                  keypoints_out)
             if per_camera:
                 extra = [per_camera_bvh_path(p, view.name) for job, clip in zip(jobs, clips) for p in job.outputs
                          if p.suffix.lower() == ".bvh" for view in clip.views]
@@ -331,16 +390,23 @@ def run(inputs: tuple[Path, ...], outputs: tuple[Path, ...], out_dir: Path | Non
                     click.echo(f"flex2anim: note: {clip.source}: {note}", err=True)
                 for warning in clip.warnings:
                     click.echo(f"flex2anim: warning: {clip.source}: {warning}", err=True)
+            for clip, result in zip(clips, syncs):
+                if result is not None:
+                    for line in describe(result, [view.name for view in clip.views]):
+                        click.echo(f"flex2anim: sync: {line}", err=True)
             torch_device = resolve_device(device)
             model = load_flex_model(model_path, torch_device)
             show = sys.stderr.isatty() or len(jobs) > 1
             total = sum(clip.num_frames for clip in clips)
             with tqdm(total=total, desc="flex2anim run", unit="frame", disable=not show, file=sys.stderr) as bar:
-                for job, clip in zip(jobs, clips):
+                for job, clip, result in zip(jobs, clips, syncs):
                     reconstruction = reconstruct(clip, model, options, device=torch_device, progress=bar.update)
                     for line in refinement_summary(reconstruction, clip):
                         click.echo(f"flex2anim: {clip.source}: {line}", err=True)
-                    write_outputs(reconstruction, clip, job.outputs, staging, units, per_camera)
+                    write_outputs(reconstruction, clip, job.outputs, staging, units, per_camera, sync=result,
+                                  background=background)
+                if keypoints_out is not None:
+                    write_project_json(clips[0], staging.path_for(keypoints_out))
             written = staging.commit()
         except BaseException:
             staging.discard()

@@ -24,7 +24,12 @@ def require_extra(module: str, path: str | Path | None = None) -> None:
     """Import ``module`` (``cv2`` or ``mediapipe``) or raise the one-line :class:`InputError` naming
     the pip install that brings it."""
     import importlib
+    import os
+    import warnings
 
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
+    os.environ.setdefault("GLOG_minloglevel", "2")
+    warnings.filterwarnings("ignore", message="SymbolDatabase.GetPrototype", category=UserWarning)
     try:
         importlib.import_module(module)
     except ImportError:

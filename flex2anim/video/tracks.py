@@ -1,0 +1,52 @@
+"""Videos to per-view keypoint tracks (:class:`flex2anim.sync.Track`), one detector pass each."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from flex2anim.errors import InputError
+from flex2anim.sync import Track
+from flex2anim.video.decode import VideoInfo, probe_video, read_frames
+from flex2anim.video.detect import Detector, make_detector
+
+#: A view counts as showing a person when it has keypoints in at least this fraction of frames.
+MIN_DETECTED_FRACTION = 0.1
+
+
+def view_name(path: Path, taken: set[str]) -> str:
+    """The file name without its extension, made unique with ``-2``, ``-3``... when needed."""
+    name, number = path.stem, 2
+    while name in taken:
+        name, number = f"{path.stem}-{number}", number + 1
+    taken.add(name)
+    return name
+
+
+def detect_videos(paths: Sequence[Path], detector: Detector | str = "mediapipe", progress: bool | None = None
+                  ) -> tuple[list[Track], list[VideoInfo]]:
+    """Probe every video first (so a bad file fails before any detection), then detect each with
+    a progress bar per video (shown when stderr is a terminal, or when ``progress`` is True).
+
+    Raises:
+        InputError: for a file that is not a video, or a video without a detected person.
+    """
+    infos = [probe_video(path) for path in paths]
+    if isinstance(detector, str):
+        detector = make_detector(detector)
+    from tqdm import tqdm
+
+    show = sys.stderr.isatty() if progress is None else progress
+    tracks, taken = [], set()
+    for info in infos:
+        with tqdm(total=info.frame_count, desc=f"detect {info.path.name}", unit="frame", disable=not show,
+                  file=sys.stderr) as bar:
+            keypoints = detector.detect(read_frames(info), info.width, info.height, progress=bar.update)
+        seen = np.any(keypoints[..., 2] > 0, axis=1) if len(keypoints) else np.zeros(0, dtype=bool)
+        if not len(keypoints) or seen.mean() < MIN_DETECTED_FRACTION:
+            raise InputError(f"no person detected ({int(seen.sum())} of {len(keypoints)} frames)", info.path)
+        tracks.append(Track(view_name(info.path, taken), keypoints, info.fps, info.width, info.height))
+    return tracks, infos
