@@ -119,8 +119,8 @@ def load_clips(jobs: list[ClipJob], layout: str | None, fps: float | None, width
     """The clips of the jobs, synchronised by ``sync_mode``, with their sync results (``None``
     where not synchronised) and, for videos, the frame lookup for previews.
 
-    Videos (all INPUTs, one clip) are detected (:mod:`flex2anim.video`) and synchronised
-    (default ``auto``); keypoint inputs are read and synchronised only when ``--sync`` asks.
+    Videos (all INPUTs, one clip) are detected (:mod:`flex2anim.video`); views are synchronised
+    only when ``--sync`` asks (``none``: videos start together and are cut to the shortest).
     """
     from flex2anim.keypoints import load_keypoints
     from flex2anim.sync import synchronise, tracks_of_clip
@@ -143,8 +143,8 @@ def load_clips(jobs: list[ClipJob], layout: str | None, fps: float | None, width
         from flex2anim.video.tracks import detect_videos
 
         tracks, infos = detect_videos(videos)
-        result = synchronise(tracks, "mediapipe33", sync_mode or "auto", source=", ".join(map(str, videos)))
-        return [result.clip], [result], frame_lookup(infos, result)
+        result = synchronise(tracks, "mediapipe33", sync_mode or "none", source=", ".join(map(str, videos)))
+        return [result.clip], [result if sync_mode not in (None, "none") else None], frame_lookup(infos, result)
     clips, syncs = [], []
     for job in jobs:
         clip = load_keypoints(job.inputs, layout=layout, fps=fps, width=width, height=height, view_names=view_names,
@@ -331,7 +331,7 @@ def write_outputs(
               help="Refinement optimisation steps of the body fit (default 200; the calibration stage takes 3 times as many).")
 @click.option("--refine-time", type=float, default=None, metavar="SECONDS", help="Refinement time budget per clip.")
 @click.option("--preview", type=click.Path(path_type=Path), help="Also render a preview (.png contact sheet, .gif/.mp4 animation).")
-@sync_option("Default: auto for videos, none for keypoint files.")
+@sync_option("Default: none.")
 @click.option("--keypoints-out", type=click.Path(path_type=Path), help="Also write the (synchronised) 2D keypoints as project JSON.")
 def run(inputs: tuple[Path, ...], outputs: tuple[Path, ...], out_dir: Path | None, formats: str | None,
         model_path: Path | None, device: str, units: str, fps: float | None, layout: str | None, width: int | None,

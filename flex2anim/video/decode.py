@@ -65,10 +65,10 @@ def probe_video(path: str | Path) -> VideoInfo:
 
     A file whose first frame cannot be decoded, or without a positive frame rate, is rejected.
     """
-    import cv2
-
     path = Path(path)
     capture = _open(path)
+    import cv2
+
     try:
         ok, frame = capture.read()
         if not ok or frame is None:

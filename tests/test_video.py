@@ -1,0 +1,175 @@
+"""Videos in (issue 13): decoding, MediaPipe detection on the real demo videos, the main subject
+against Pose2Sim's associated person, synchronisation of cut real keypoints, bad inputs.
+
+Needs the ``video`` extra; without it these tests skip, except under ``CI=true`` where they fail.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import numpy as np
+import pytest
+
+from flex2anim.cli import main
+from flex2anim.errors import InputError
+from flex2anim.evaluation.pose2sim import demo_folder
+from flex2anim.keypoints import load_keypoints
+from flex2anim.keypoints.openpose import _read_people
+from flex2anim.sync import Track, synchronise
+from flex2anim.video.subject import torso
+
+TRIAL = demo_folder() / "S00_P00_SingleParticipant" / "S00_P00_T01_BalancingTrial"
+VIDEOS = TRIAL / "videos"
+CAMERAS = ("cam01", "cam02", "cam03", "cam04")
+
+if os.environ.get("CI") != "true":
+    pytest.importorskip("mediapipe")
+    pytest.importorskip("cv2")
+    if not VIDEOS.is_dir():
+        pytest.skip("the Pose2Sim demo videos are not in the shared folder", allow_module_level=True)
+
+
+@pytest.fixture(scope="session")
+def detections() -> dict[str, np.ndarray]:
+    """MediaPipe keypoints of the four demo videos (all 100 frames each), detected once."""
+    from flex2anim.video.tracks import detect_videos
+
+    tracks, _ = detect_videos([VIDEOS / f"{c}.mp4" for c in CAMERAS], progress=False)
+    return {t.name: t.keypoints for t in tracks}
+
+
+@pytest.fixture(scope="session")
+def associated():
+    return load_keypoints([TRIAL / "pose-associated"])
+
+
+def _run(args: list[str], capsys) -> tuple[int, str, str]:
+    try:
+        main(args)
+        code = 0
+    except SystemExit as exit_:
+        code = int(exit_.code or 0)
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_probe_demo_video() -> None:
+    from flex2anim.video.decode import probe_video, read_frames
+
+    info = probe_video(VIDEOS / "cam03.mp4")
+    assert (info.width, info.height, info.fps, info.frame_count, info.rotation) == (1088, 1920, 60.0, 100, 0)
+    frame = next(read_frames(info))
+    assert frame.shape == (1920, 1088, 3) and frame.dtype == np.uint8
+
+
+def _scale_to_openpose(keypoints: np.ndarray, width: int) -> np.ndarray:
+    """cam01/cam02 (1080 wide) are the 1088-wide frames scaled by 1080/1088 with 7-pixel black bars
+    above and below (see docs/benchmarks.md): back to OpenPose's pixels."""
+    if width == 1088:
+        return keypoints
+    out = keypoints.copy()
+    out[..., 0] *= 1088 / width
+    out[..., 1] = (out[..., 1] - 7) * 1088 / width
+    return out
+
+
+def test_subject_is_the_associated_person_in_every_frame(detections, associated) -> None:
+    """The tracked person is the one Pose2Sim associated, and never a bystander OpenPose saw."""
+    for k, name in enumerate(CAMERAS):
+        view = associated.views[k]
+        ours = _scale_to_openpose(detections[name], 1088 if name in ("cam03", "cam04") else 1080)
+        for t in range(len(ours)):
+            mine, theirs = torso(ours[t], "mediapipe33"), torso(view.keypoints[t], "body25b")
+            assert mine is not None, f"{name} frame {t}: no subject"
+            if theirs is None:
+                continue
+            gap = np.linalg.norm(mine[0] - theirs[0])
+            assert gap < 0.5 * theirs[1], f"{name} frame {t}: {gap:.0f} px from the associated person"
+            for person in _read_people(TRIAL / "pose" / f"{name}_json" / f"{name}.{t:04d}.json"):
+                other = torso(person, "body25b")
+                if other is not None and np.linalg.norm(other[0] - theirs[0]) > theirs[1]:
+                    assert gap < np.linalg.norm(mine[0] - other[0]), f"{name} frame {t}: nearer a bystander"
+
+
+def test_sync_recovers_cut_offsets_on_real_keypoints(associated) -> None:
+    """OpenPose keypoints of the demo cut at 0/7/13/22 frames, cam03 also resampled 60 -> 30 fps."""
+    cuts, length = (0, 7, 13, 22), 78
+    tracks = []
+    for k, view in enumerate(associated.views):
+        kp = view.keypoints
+        if k == 2:
+            tracks.append(Track(view.name, kp[cuts[k]::2][: length // 2], 30.0, view.width, view.height))
+        else:
+            tracks.append(Track(view.name, kp[cuts[k]:cuts[k] + length], 60.0, view.width, view.height))
+    result = synchronise(tracks, associated.layout, "auto")
+    found = np.array(result.offsets) * 60.0
+    assert np.all(np.abs(found - np.array(cuts)) <= 1.0), found
+    assert result.fps == 60.0 and result.clip.num_views == 4
+    assert result.clip.num_frames < length
+
+
+def test_sync_given_offsets_and_frames_suffix(associated) -> None:
+    tracks = [Track(v.name, v.keypoints, 60.0, v.width, v.height) for v in associated.views]
+    result = synchronise(tracks, associated.layout, "0,10f,0.5,0")
+    assert result.offsets == pytest.approx((0.0, 10 / 60, 0.5, 0.0))
+    assert result.clip.num_frames == 100 - 30
+
+
+def test_wildly_different_lengths_are_refused(associated) -> None:
+    view = associated.views[0]
+    long = Track("long", np.concatenate([view.keypoints] * 5), 60.0, view.width, view.height)
+    short = Track("short", view.keypoints, 60.0, view.width, view.height)
+    with pytest.raises(InputError, match="wildly different lengths"):
+        synchronise([short, long], associated.layout, "none")
+
+
+def test_detect_command_writes_project_json(tmp_path, capsys) -> None:
+    """Two short videos cut from the demo (first 12 frames) -> project JSON named after the files."""
+    clips = [_cut_video(VIDEOS / f"{name}.mp4", tmp_path / f"{name}.mp4", 12) for name in ("cam01", "cam03")]
+    out = tmp_path / "clip.json"
+    code, stdout, err = _run(["detect", *map(str, clips), "-o", str(out)], capsys)
+    assert code == 0, err
+    clip = load_keypoints([out])
+    assert [v.name for v in clip.views] == ["cam01", "cam03"]
+    assert clip.layout == "mediapipe33" and clip.num_frames == 12
+    assert (clip.views[0].width, clip.views[1].width) == (1080, 1088)
+
+
+def _cut_video(source, target, frames: int, blank: bool = False):
+    import cv2
+
+    from flex2anim.video.decode import probe_video, read_frames
+
+    info = probe_video(source)
+    writer = cv2.VideoWriter(str(target), cv2.VideoWriter_fourcc(*"mp4v"), info.fps, (info.width, info.height))
+    for frame in read_frames(info, frames):
+        writer.write(np.full_like(frame, 90) if blank else cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+    writer.release()
+    return target
+
+
+def test_not_a_video_is_one_line_exit_2(tmp_path, capsys) -> None:
+    fake = tmp_path / "notes.mp4"
+    fake.write_text("not a video")
+    out = tmp_path / "clip.bvh"
+    code, stdout, err = _run(["run", str(fake), "-o", str(out)], capsys)
+    assert code == 2 and err.count("\n") == 1 and err.startswith("flex2anim: error: ")
+    assert "notes.mp4" in err and not out.exists()
+
+
+def test_video_without_a_person_is_refused(tmp_path, capsys) -> None:
+    empty = _cut_video(VIDEOS / "cam01.mp4", tmp_path / "empty.mp4", 8, blank=True)
+    out = tmp_path / "clip.json"
+    code, _, err = _run(["detect", str(empty), "-o", str(out)], capsys)
+    assert code == 2 and "no person detected" in err and err.count("\n") == 1
+    assert not out.exists()
+
+
+def test_missing_extra_names_the_pip_install(tmp_path, capsys, monkeypatch) -> None:
+    monkeypatch.setitem(sys.modules, "cv2", None)
+    out = tmp_path / "clip.json"
+    code, _, err = _run(["detect", str(VIDEOS / "cam01.mp4"), "-o", str(out)], capsys)
+    assert code == 2 and "pip install 'flex2anim[video]'" in err and err.count("\n") == 1
+    assert not out.exists()
