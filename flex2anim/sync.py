@@ -4,6 +4,8 @@ Each view is a :class:`Track`: ``(T_k, N, 3)`` pixel keypoints at its own frame 
 are brought to one rate (the highest; lower ones are linearly interpolated in time), then for
 every pair of views the time lag that makes them one consistent multi-view recording is found:
 
+* the joints compared are the model's 19 input joints (:func:`flex2anim.keypoints.mapping.to_input_joints`),
+  the same body points for every detector's layout (a face-heavy layout does not dominate);
 * the cameras stand still and see one person, so at the right lag every joint of every shared
   frame is a correspondence of one rigid two-view geometry: ``x_b^T F x_a = 0`` for a single
   fundamental matrix ``F``. At a wrong lag the poses differ and no ``F`` fits them all;
@@ -33,6 +35,7 @@ import numpy as np
 
 from flex2anim.errors import InputError
 from flex2anim.keypoints.clip import KeypointClip, View, validate_clip
+from flex2anim.keypoints.mapping import keypoints_to_input_joints
 
 #: Lags are tried while two views overlap by at least this fraction of the shorter one.
 MIN_OVERLAP = 0.5
@@ -190,10 +193,10 @@ def pair_lag(a: np.ndarray, b: np.ndarray) -> tuple[float, float, float]:
     return float(lags[best]) + shift, low, confidence
 
 
-def estimate_offsets(tracks: Sequence[Track]) -> tuple[np.ndarray, np.ndarray, float]:
-    """``(offsets (K,) seconds, confidence (K,), common fps)`` (module docstring)."""
+def estimate_offsets(tracks: Sequence[Track], layout: str) -> tuple[np.ndarray, np.ndarray, float]:
+    """``(offsets (K,) seconds, confidence (K,), common fps)`` of tracks in ``layout`` (module docstring)."""
     fps = max(t.fps for t in tracks)
-    signals = [resample(t.keypoints, t.fps, np.arange(int(np.floor((len(t.keypoints) - 1) / t.fps * fps + 1e-6)) + 1) / fps)
+    signals = [resample(keypoints_to_input_joints(t.keypoints, layout), t.fps, np.arange(int(np.floor((len(t.keypoints) - 1) / t.fps * fps + 1e-6)) + 1) / fps)
                for t in tracks]
     count = len(tracks)
     rows, targets, weights = [], [], []
@@ -267,7 +270,7 @@ def synchronise(tracks: Sequence[Track], layout: str, mode: str = "auto", source
         raise InputError("no views to synchronise", source or None)
     check_lengths(tracks, source or None)
     if mode == "auto" and len(tracks) > 1:
-        offsets, confidence, fps = estimate_offsets(tracks)
+        offsets, confidence, fps = estimate_offsets(tracks, layout)
     else:
         fps = max(t.fps for t in tracks)
         offsets = np.zeros(len(tracks)) if mode in ("none", "auto") else parse_offsets(mode, tracks)
