@@ -173,3 +173,59 @@ def test_missing_extra_names_the_pip_install(tmp_path, capsys, monkeypatch) -> N
     code, _, err = _run(["detect", str(VIDEOS / "cam01.mp4"), "-o", str(out)], capsys)
     assert code == 2 and "pip install 'flex2anim[video]'" in err and err.count("\n") == 1
     assert not out.exists()
+
+
+def test_container_rotation_is_honoured(tmp_path) -> None:
+    """A phone-style 90 degree display matrix in the MP4 track header: frames come out upright,
+    as OpenCV's own auto-rotation shows them, and the size is the upright one."""
+    import struct
+
+    import cv2
+
+    from flex2anim.video.decode import probe_video, read_frames
+
+    path = tmp_path / "phone.mp4"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 30.0, (64, 48))
+    for _ in range(4):
+        frame = np.zeros((48, 64, 3), np.uint8)
+        frame[:12, :16] = (0, 0, 255)  # red block in the stored top-left corner (BGR)
+        writer.write(frame)
+    writer.release()
+    data = bytearray(path.read_bytes())
+    matrix = data.find(b"tkhd") + 4 + 40  # version/flags, times, track id, duration, layer... then the matrix
+    assert struct.unpack(">9i", bytes(data[matrix:matrix + 36]))[:5] == (0x10000, 0, 0, 0, 0x10000)
+    data[matrix:matrix + 36] = struct.pack(">9i", 0, 0x10000, 0, -0x10000, 0, 0, 48 << 16, 0, 0x40000000)
+    path.write_bytes(bytes(data))
+
+    info = probe_video(path)
+    assert (info.width, info.height, info.rotation, info.frame_count, info.fps) == (48, 64, 90, 4, 30.0)
+    upright = next(read_frames(info))
+    assert upright.shape == (64, 48, 3)
+    assert upright[:16, -12:, 0].mean() > 200 and upright[:16, :12, 0].mean() < 50  # turned clockwise: top-right
+    capture = cv2.VideoCapture(str(path))
+    capture.set(cv2.CAP_PROP_ORIENTATION_AUTO, 1)
+    ok, auto = capture.read()
+    capture.release()
+    assert ok and np.array_equal(cv2.cvtColor(auto, cv2.COLOR_BGR2RGB), upright)
+
+
+def test_run_on_videos_with_given_offsets(tmp_path, capsys) -> None:
+    """Videos -> BVH + NPZ (offsets kept) + previews on the frames + the keypoints, one command."""
+    clips = [_cut_video(VIDEOS / f"{name}.mp4", tmp_path / f"{name}.mp4", 16) for name in ("cam02", "cam04")]
+    outs = [tmp_path / f"clip.{ext}" for ext in ("bvh", "npz", "gif")]
+    keypoints = tmp_path / "keypoints.json"
+    args = ["run", *map(str, clips), *[a for o in outs for a in ("-o", str(o))], "--preview", str(tmp_path / "clip.png"),
+            "--keypoints-out", str(keypoints), "--sync", "0,2f"]
+    code, stdout, err = _run(args, capsys)
+    assert code == 0, err
+    assert "cam04: +0.033 s" in err
+    with np.load(outs[1]) as archive:
+        assert archive["sync_offsets"] == pytest.approx([0.0, 2 / 60])
+        assert archive["rotations"].shape[0] == 14
+    clip = load_keypoints([keypoints])
+    assert clip.num_frames == 14 and [v.name for v in clip.views] == ["cam02", "cam04"]
+    from PIL import Image
+
+    with Image.open(outs[2]) as gif:
+        assert gif.n_frames == 14 and gif.size[1] == 360
+    assert (tmp_path / "clip.png").stat().st_size > 0

@@ -139,12 +139,12 @@ def load_clips(jobs: list[ClipJob], layout: str | None, fps: float | None, width
             raise InputError("videos form one clip: give only videos, with -o (not --out-dir)")
         if layout is not None or width is not None or height is not None or fps is not None:
             raise InputError("--layout, --width, --height and --fps are for keypoint files; videos tell their own")
-        from flex2anim.video.frames import frame_lookup
+        from flex2anim.video.frames import VideoFrames
         from flex2anim.video.tracks import detect_videos
 
         tracks, infos = detect_videos(videos)
         result = synchronise(tracks, "mediapipe33", sync_mode or "none", source=", ".join(map(str, videos)))
-        return [result.clip], [result if sync_mode not in (None, "none") else None], frame_lookup(infos, result)
+        return [result.clip], [result if sync_mode not in (None, "none") else None], VideoFrames(infos, result)
     clips, syncs = [], []
     for job in jobs:
         clip = load_keypoints(job.inputs, layout=layout, fps=fps, width=width, height=height, view_names=view_names,
@@ -263,8 +263,8 @@ def write_outputs(
 
     BVH with ``per_camera``: also ``<stem>.<view>.bvh`` per view (:func:`flex2anim.world.camera_view_motion`);
     glTF with ``per_camera``: one animation per view and the camera nodes in the same file.
-    NPZ with ``sync``: also the view offsets and their confidence. PNG with ``background``: the
-    video frames under the keypoints (:func:`flex2anim.preview.render_contact_sheet`).
+    NPZ with ``sync``: also the view offsets and their confidence. PNG, GIF and MP4 with
+    ``background`` (``(view, frame) -> RGB image``): drawn on the video frames.
     """
     from exporters import write_motion
     from flex2anim.motion import camera_poses
@@ -291,6 +291,10 @@ def write_outputs(
             from flex2anim.preview import render_contact_sheet
 
             render_contact_sheet(motion, clip, target, background=background)
+        elif background is not None:
+            from flex2anim.video.overlay import render_video_preview
+
+            render_video_preview(motion, clip, background, target)
         else:
             from flex2anim.preview import render_animation
 

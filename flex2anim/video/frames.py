@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from typing import Iterator, Sequence
 
 import numpy as np
 
 from flex2anim.sync import SyncResult
-from flex2anim.video.decode import VideoInfo, read_frame_at
+from flex2anim.video.decode import VideoInfo, read_frames
 
 
 def video_frame_index(info: VideoInfo, result: SyncResult, view: int, frame: int) -> int:
@@ -17,6 +17,27 @@ def video_frame_index(info: VideoInfo, result: SyncResult, view: int, frame: int
     return int(np.clip(round(seconds * info.fps), 0, info.frame_count - 1))
 
 
-def frame_lookup(infos: Sequence[VideoInfo], result: SyncResult) -> Callable[[int, int], np.ndarray]:
-    """``(view, clip frame) -> RGB image`` for :func:`flex2anim.preview.render_contact_sheet`."""
-    return lambda view, frame: read_frame_at(infos[view], video_frame_index(infos[view], result, view, frame))
+class VideoFrames:
+    """``(view, clip frame) -> RGB image`` of the synchronised videos.
+
+    Each video is read forward from an open decoder, so asking for frames in increasing order
+    (contact sheets, animations) decodes every video once; an earlier frame reopens the file.
+    """
+
+    def __init__(self, infos: Sequence[VideoInfo], result: SyncResult) -> None:
+        self.infos, self.result = tuple(infos), result
+        self._readers: dict[int, tuple[Iterator[np.ndarray], int, np.ndarray | None]] = {}
+
+    def __call__(self, view: int, frame: int) -> np.ndarray:
+        wanted = video_frame_index(self.infos[view], self.result, view, frame)
+        reader, position, image = self._readers.get(view, (None, -1, None))
+        if reader is None or wanted < position:
+            reader, position, image = read_frames(self.infos[view]), -1, None
+        while position < wanted:
+            next_image = next(reader, None)
+            if next_image is None:
+                break
+            image, position = next_image, position + 1
+        self._readers[view] = (reader, position, image)
+        assert image is not None
+        return image
