@@ -219,6 +219,7 @@ def main() -> None:
                   ("--skip-long",) if quick else ("--frames", "1000", "--long-frames", "100000", "--repeats", "2"), 1800),
         Benchmark("Foot skate and floor penetration before and after clean-up", "benchmarks/cleanup_figures.py",
                   ("--clips", "2" if quick else "8"), 900),
+        Benchmark("Videos in", "benchmarks/video_detection.py", ("--skip-run",) if quick else (), 1800),
     ]
     sections.append("## Other benchmarks\n")
     sections += [benchmark_section(b) for b in benchmarks]
