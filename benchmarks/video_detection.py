@@ -12,7 +12,7 @@ its figures).
 4. Synchronisation: the demo's keypoints (OpenPose, and these detections) cut at 0/7/13/22
    frames, cam03 also resampled 60 -> 30 fps; the error of every recovered offset, in frames.
 5. Whole process: ``flex2anim run cam01..04.mp4 -o clip.bvh`` timed (start-up, decoding,
-   detection, reconstruction, BVH).
+   detection, reconstruction, BVH), with the default refinement and with ``--no-refine``.
 6. Accuracy against Pose2Sim's triangulation (PA-MPJPE on the 12 limb joints, as
    ``flex2anim eval --pose2sim`` does), the shipped model on these detections beside the same
    model on the OpenPose detections.
@@ -157,16 +157,17 @@ def main() -> None:
               f"{'all within 1 frame' if np.all(np.abs(errors) <= 1) else 'NOT all within 1 frame'}")
 
     if not args.skip_run:
-        print("\n5. whole process: flex2anim run cam01.mp4 cam02.mp4 cam03.mp4 cam04.mp4 -o clip.bvh")
-        with tempfile.TemporaryDirectory() as scratch:
-            before = resource.getrusage(resource.RUSAGE_CHILDREN)
-            wall = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "flex2anim", "run", *map(str, videos), "-o", str(Path(scratch) / "clip.bvh")],
-                           check=True, capture_output=True)
-            wall = time.perf_counter() - wall
-            after = resource.getrusage(resource.RUSAGE_CHILDREN)
-        cpu = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
-        print(f"  4 x 100 frames -> BVH: wall {wall:.1f} s, CPU {cpu:.1f} s (target <= 40 s)")
+        print("\n5. whole process: flex2anim run cam01.mp4 cam02.mp4 cam03.mp4 cam04.mp4 -o clip.bvh [--no-refine]")
+        for extra in ([], ["--no-refine"]):
+            with tempfile.TemporaryDirectory() as scratch:
+                before = resource.getrusage(resource.RUSAGE_CHILDREN)
+                wall = time.perf_counter()
+                subprocess.run([sys.executable, "-m", "flex2anim", "run", *map(str, videos), "-o", str(Path(scratch) / "clip.bvh"),
+                                *extra], check=True, capture_output=True)
+                wall = time.perf_counter() - wall
+                after = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpu = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+            print(f"  4 x 100 frames -> BVH{' ' + extra[0] if extra else ''}: wall {wall:.1f} s, CPU {cpu:.1f} s (target <= 40 s)")
 
     print("\n6. PA-MPJPE (mm) against Pose2Sim's triangulation, 12 limb joints, shipped model, 4 views")
     import torch
