@@ -7,7 +7,7 @@ side-by-side, read from the results file its script wrote (the command and date 
 it); each command is shown above its output so that anyone can rerun it.  A missing or failing
 benchmark script is reported as such instead of its figures.
 
-    python benchmarks/make_benchmarks_doc.py [--clips 4] [--views 1,2,3,4,8] [--quick] [--out docs/benchmarks.md]
+    python benchmarks/make_benchmarks_doc.py [--clips 2] [--views 2,4] [--quick] [--out docs/benchmarks.md]
         [--eval-dir DIR]   # reuse the report of an evaluation already run with the command shown
 """
 
@@ -115,6 +115,11 @@ def benchmark_section(bench: Benchmark) -> str:
 
 
 EVAL_NOTES = """\
+The virtual cameras are the training sampler's, which issue 16 widened (focal lengths 0.45–1.3 in image
+units, 2–9 m, floor-level to overhead, roll up to ±45°): these figures are not comparable with pages
+generated before that change.  The refined method takes seconds per sample on this machine, so the page
+is made with 2 clips per setting and K = 2, 4.
+
 Each clip gives one seeded sample per setting (a window of T frames at 30 fps, a random body,
 K random virtual cameras) drawn exactly as training samples are (`flex2anim.data`); all methods
 see the same samples.  "Exact 2D" = exact projections; "noisy 2D" = the training detector noise
@@ -167,9 +172,9 @@ def peer_section(results: Path) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--clips", type=int, default=4, help="mocap clips of the evaluation")
+    parser.add_argument("--clips", type=int, default=2, help="mocap clips of the evaluation")
     parser.add_argument("--quick", action="store_true", help="eval --quick and short benchmark runs (a smoke test)")
-    parser.add_argument("--views", help="view counts of the evaluation (flex2anim eval --views), default its own")
+    parser.add_argument("--views", default="2,4", help="view counts of the evaluation (flex2anim eval --views)")
     parser.add_argument("--eval-dir", type=Path,
                         help="reuse eval.md of this folder, written by the evaluation command the page shows, instead of running it")
     parser.add_argument("--out", type=Path, default=REPO / "docs" / "benchmarks.md")
