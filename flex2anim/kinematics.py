@@ -1,4 +1,4 @@
-"""Forward kinematics, batched and differentiable (torch) or numpy.
+"""Forward kinematics, batched: differentiable in torch, or plain numpy (torch not imported).
 
 ``global_rotation[j] = global_rotation[parent[j]] @ local_rotation[j]`` and
 ``position[j] = position[parent[j]] + global_rotation[parent[j]] @ offset[j]``;
@@ -9,11 +9,15 @@ Units are those of the offsets and root translation (metres throughout the proje
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 
+from flex2anim.arrays import is_tensor
 from flex2anim.skeleton import Skeleton
+
+if TYPE_CHECKING:
+    import torch
 
 
 @lru_cache(maxsize=16)
@@ -27,6 +31,50 @@ def _levels(parents: tuple[int, ...]) -> tuple[list[tuple[list[int], list[int]]]
     levels = [(joints, [by_level[d - 1].index(parents[j]) for j in joints]) for d, joints in enumerate(by_level) if d > 0]
     order = [j for joints in by_level for j in joints]
     return levels, [order.index(j) for j in range(len(parents))]
+
+
+def _check_tree(num: int, rot_shape: tuple[int, ...], off_shape: tuple[int, ...], parents: tuple[int, ...] | list[int]) -> None:
+    if rot_shape[-3:] != (num, 3, 3):
+        raise ValueError(f"local_rotations must be (..., {num}, 3, 3), got {rot_shape}")
+    if off_shape[-2:] != (num, 3):
+        raise ValueError(f"offsets must be (..., {num}, 3), got {off_shape}")
+    if any(p >= j for j, p in enumerate(parents)) or parents[0] != -1:
+        raise ValueError("parents must be parent-first with the root at index 0")
+
+
+def _matmul3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``(..., 3, 3) @ (..., 3, 3)`` summed in index order (the same bits as torch's CPU kernel)."""
+    return a[..., :, 0, None] * b[..., 0, None, :] + a[..., :, 1, None] * b[..., 1, None, :] + a[..., :, 2, None] * b[..., 2, None, :]
+
+
+def _matvec3(a: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``(..., 3, 3) @ (..., 3)`` summed in index order."""
+    return a[..., 0] * v[..., 0, None] + a[..., 1] * v[..., 1, None] + a[..., 2] * v[..., 2, None]
+
+
+def _forward_kinematics_numpy(
+    rot: np.ndarray, offsets: np.ndarray, parents: tuple[int, ...] | list[int], root_positions: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
+    off = np.asarray(offsets, dtype=rot.dtype)
+    num = len(parents)
+    _check_tree(num, rot.shape, off.shape, parents)
+    batch = tuple(np.broadcast_shapes(rot.shape[:-3], off.shape[:-2]))
+    rot = np.broadcast_to(rot, batch + (num, 3, 3))
+    off = np.broadcast_to(off, batch + (num, 3))
+    if root_positions is None:
+        root = np.zeros(batch + (3,), dtype=rot.dtype)
+    else:
+        root = np.broadcast_to(np.asarray(root_positions, dtype=rot.dtype), batch + (3,))
+    levels, slot = _levels(tuple(parents))
+    level_rot = [rot[..., :1, :, :]]
+    level_pos = [root[..., None, :]]
+    for joints, parent_slots in levels:
+        parent_rot = level_rot[-1][..., parent_slots, :, :]
+        level_pos.append(level_pos[-1][..., parent_slots, :] + _matvec3(parent_rot, off[..., joints, :]))
+        level_rot.append(_matmul3(parent_rot, rot[..., joints, :, :]))
+    pos = np.concatenate(level_pos, axis=-2)[..., slot, :]
+    grot = np.concatenate(level_rot, axis=-3)[..., slot, :, :]
+    return pos, grot
 
 
 def forward_kinematics(
@@ -49,16 +97,14 @@ def forward_kinematics(
         ``(positions (..., J, 3), global_rotations (..., J, 3, 3))``, numpy if
         ``local_rotations`` is numpy, else torch.
     """
-    as_numpy = not isinstance(local_rotations, torch.Tensor)
-    rot = torch.as_tensor(np.asarray(local_rotations) if as_numpy else local_rotations)
+    if not is_tensor(local_rotations):
+        return _forward_kinematics_numpy(np.asarray(local_rotations), np.asarray(offsets), parents, root_positions)
+    import torch
+
+    rot = local_rotations
     off = torch.as_tensor(offsets, dtype=rot.dtype, device=rot.device)
     num = len(parents)
-    if rot.shape[-3:] != (num, 3, 3):
-        raise ValueError(f"local_rotations must be (..., {num}, 3, 3), got {tuple(rot.shape)}")
-    if off.shape[-2:] != (num, 3):
-        raise ValueError(f"offsets must be (..., {num}, 3), got {tuple(off.shape)}")
-    if any(p >= j for j, p in enumerate(parents)) or parents[0] != -1:
-        raise ValueError("parents must be parent-first with the root at index 0")
+    _check_tree(num, tuple(rot.shape), tuple(off.shape), parents)
     # numpy's broadcast_shapes: torch's imports sympy (half a second of start-up).
     batch = tuple(np.broadcast_shapes(tuple(rot.shape[:-3]), tuple(off.shape[:-2])))
     rot = rot.expand(batch + (num, 3, 3))
@@ -78,8 +124,6 @@ def forward_kinematics(
         level_rot.append(parent_rot @ rot[..., joints, :, :])
     pos = torch.cat(level_pos, dim=-2)[..., slot, :]
     grot = torch.cat(level_rot, dim=-3)[..., slot, :, :]
-    if as_numpy:
-        return pos.numpy(), grot.numpy()
     return pos, grot
 
 
@@ -91,7 +135,9 @@ def end_site_positions(
 ) -> torch.Tensor | np.ndarray:
     """``(..., E, 3)`` end-site positions from FK output and ``(..., E, 3)``/``(E, 3)`` offsets."""
     idx = list(end_site_parents)
-    if isinstance(joint_positions, torch.Tensor):
+    if is_tensor(joint_positions):
+        import torch
+
         off = torch.as_tensor(end_site_offsets, dtype=joint_positions.dtype, device=joint_positions.device)
         return joint_positions[..., idx, :] + (global_rotations[..., idx, :, :] @ off[..., None])[..., 0]
     off = np.asarray(end_site_offsets)
@@ -106,7 +152,9 @@ def skeleton_points(
     """``(..., J + E, 3)`` positions of all joints then all end sites of ``skeleton``."""
     pos, grot = forward_kinematics(local_rotations, skeleton.offsets, skeleton.parents, root_positions)
     ends = end_site_positions(pos, grot, skeleton.end_site_parents, skeleton.end_site_offsets)
-    if isinstance(pos, torch.Tensor):
+    if is_tensor(pos):
+        import torch
+
         return torch.cat([pos, ends], dim=-2)
     return np.concatenate([pos, ends], axis=-2)
 

@@ -20,13 +20,17 @@ from __future__ import annotations
 
 import warnings
 from functools import wraps
-from typing import Callable, TypeVar
+from typing import TYPE_CHECKING, Any, Callable, TypeVar
 
 import numpy as np
-import torch
 from scipy.spatial.transform import Rotation
 
-Array = TypeVar("Array", np.ndarray, torch.Tensor)
+from flex2anim.arrays import is_tensor
+
+if TYPE_CHECKING:  # torch is imported on first use, so that numpy-only callers start fast
+    import torch
+
+Array = TypeVar("Array", np.ndarray, "torch.Tensor")
 
 _EULER_LETTERS = set("XYZ")
 
@@ -55,9 +59,11 @@ def _numpy_compatible(func: Callable[..., torch.Tensor]) -> Callable[..., Array]
     """Let a torch implementation also accept and return numpy arrays."""
 
     @wraps(func)
-    def wrapper(x, *args, **kwargs):
-        if isinstance(x, torch.Tensor):
+    def wrapper(x: Any, *args: Any, **kwargs: Any) -> Any:
+        if is_tensor(x):
             return func(x, *args, **kwargs)
+        import torch
+
         array = np.asarray(x)
         if array.dtype not in (np.float32, np.float64):
             array = array.astype(np.float64)
@@ -82,6 +88,8 @@ def _check_order(order: str) -> str:
 @_numpy_compatible
 def sixd_to_matrix(sixd: torch.Tensor) -> torch.Tensor:
     """``(..., 6)`` 6D (two matrix columns) to ``(..., 3, 3)`` rotation matrices (Gram-Schmidt)."""
+    import torch
+
     _check_last(sixd, (6,), "sixd")
     first = sixd[..., :3] / sixd[..., :3].norm(dim=-1, keepdim=True).clamp_min(1e-12)
     second = sixd[..., 3:] - (first * sixd[..., 3:]).sum(-1, keepdim=True) * first
@@ -92,13 +100,17 @@ def sixd_to_matrix(sixd: torch.Tensor) -> torch.Tensor:
 @_numpy_compatible
 def matrix_to_sixd(matrix: torch.Tensor) -> torch.Tensor:
     """``(..., 3, 3)`` rotation matrices to ``(..., 6)``: first column, then second column."""
+    import torch
+
     _check_last(matrix, (3, 3), "matrix")
     return torch.cat([matrix[..., :, 0], matrix[..., :, 1]], dim=-1)
 
 
 def matrix_to_quat(matrix: Array) -> Array:
     """``(..., 3, 3)`` rotation matrices to ``(..., 4)`` unit quaternions XYZW with ``w >= 0``."""
-    if isinstance(matrix, torch.Tensor):
+    if is_tensor(matrix):
+        import torch
+
         _check_last(matrix, (3, 3), "matrix")
         quat = _roma().rotmat_to_unitquat(matrix)
         return torch.where(quat[..., 3:] < 0, -quat, quat)
@@ -110,7 +122,7 @@ def matrix_to_quat(matrix: Array) -> Array:
 
 def quat_to_matrix(quat: Array) -> Array:
     """``(..., 4)`` quaternions XYZW (normalised here) to ``(..., 3, 3)`` rotation matrices."""
-    if isinstance(quat, torch.Tensor):
+    if is_tensor(quat):
         _check_last(quat, (4,), "quat")
         return _roma().unitquat_to_rotmat(quat / quat.norm(dim=-1, keepdim=True))
     quat = _as_float_array(quat)
@@ -121,7 +133,7 @@ def quat_to_matrix(quat: Array) -> Array:
 def euler_to_matrix(angles: Array, order: str, degrees: bool = False) -> Array:
     """``(..., 3)`` Euler angles, one per letter of ``order``, to ``(..., 3, 3)`` matrices."""
     _check_order(order)
-    if isinstance(angles, torch.Tensor):
+    if is_tensor(angles):
         _check_last(angles, (3,), "angles")
         # roma follows scipy: upper case intrinsic, lower case extrinsic.
         return _roma().euler_to_rotmat(order, angles, degrees=degrees)
@@ -136,7 +148,7 @@ def matrix_to_euler(matrix: Array, order: str, degrees: bool = False) -> Array:
     At gimbal lock the third angle is set to zero (scipy's choice, without its warning).
     """
     _check_order(order)
-    if isinstance(matrix, torch.Tensor):
+    if is_tensor(matrix):
         _check_last(matrix, (3, 3), "matrix")
         return _roma().rotmat_to_euler(order, matrix, degrees=degrees)
     matrix = _as_float_array(matrix)
@@ -173,6 +185,8 @@ def quat_to_sixd(quat: Array) -> Array:
 @_numpy_compatible
 def quat_multiply(p: torch.Tensor, q: torch.Tensor | np.ndarray) -> torch.Tensor:
     """Hamilton product ``p * q`` of ``(..., 4)`` XYZW quaternions (rotation ``q`` first)."""
+    import torch
+
     q = torch.as_tensor(q, dtype=p.dtype, device=p.device)
     _check_last(p, (4,), "p")
     _check_last(q, (4,), "q")
@@ -185,6 +199,8 @@ def quat_multiply(p: torch.Tensor, q: torch.Tensor | np.ndarray) -> torch.Tensor
 @_numpy_compatible
 def quat_conjugate(quat: torch.Tensor) -> torch.Tensor:
     """Conjugate (the inverse of a unit quaternion) of ``(..., 4)`` XYZW quaternions."""
+    import torch
+
     _check_last(quat, (4,), "quat")
     return torch.cat([-quat[..., :3], quat[..., 3:]], dim=-1)
 
@@ -195,6 +211,8 @@ def quat_make_continuous(quat: torch.Tensor, dim: int = 0) -> torch.Tensor:
 
     ``(..., 4)`` XYZW in, same shape out; the rotations are unchanged.
     """
+    import torch
+
     _check_last(quat, (4,), "quat")
     if dim < 0:
         dim += quat.dim()
@@ -212,6 +230,8 @@ def rotation_between(a: torch.Tensor, b: torch.Tensor | np.ndarray) -> torch.Ten
 
     Anti-parallel directions rotate by pi about an axis perpendicular to ``a``.
     """
+    import torch
+
     b = torch.as_tensor(b, dtype=a.dtype, device=a.device)
     _check_last(a, (3,), "a")
     _check_last(b, (3,), "b")
