@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import gzip
-import os
 import time
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import pytest
@@ -17,29 +17,25 @@ from flex2anim.rotations import euler_to_matrix, euler_to_quat, matrix_to_euler
 from flex2anim.skeleton import Skeleton
 
 FIXTURES = Path(__file__).parent / "fixtures" / "bvh"
-SHARED = Path(os.environ.get("FLEX2ANIM_SHARED", Path(__file__).resolve().parents[1].parent / "shared"))
-MOCAP = SHARED / "data" / "mocap"
-CMU_DAZ = SHARED / "data" / "cmu_daz"
 
 
-def shared_clips() -> list[Path]:
-    return sorted(MOCAP.glob("*/*.bvh.gz")) if MOCAP.is_dir() else []
+@pytest.fixture(scope="module")
+def shared_clips(shared_data: Callable[[str], Path]) -> list[Path]:
+    """Every shared mocap clip (the test is skipped without the shared data)."""
+    return sorted(shared_data("mocap").glob("*/*.bvh.gz"))
 
 
-def cmu_daz_clips() -> list[Path]:
-    return sorted(CMU_DAZ.rglob("*.bvh.gz")) if CMU_DAZ.is_dir() else []
+@pytest.fixture(scope="module")
+def cmu_daz_clips(shared_data: Callable[[str], Path]) -> list[Path]:
+    """Every shared cmu_daz clip (the test is skipped without them)."""
+    return sorted(shared_data("cmu_daz").rglob("*.bvh.gz"))
 
 
-def sample_clips() -> list[Path]:
+def sample_clips(clips: list[Path]) -> list[Path]:
     """About 10 shared clips: every 150th Bandai clip and 3 ReActIdle clips."""
-    clips = shared_clips()
     bandai = [c for c in clips if c.parent.name == "bandai"][::150]
     reactidle = [c for c in clips if c.parent.name == "reactidle"][:3]
     return bandai + reactidle
-
-
-needs_shared = pytest.mark.skipif(not shared_clips(), reason="shared mocap data not found")
-needs_cmu_daz = pytest.mark.skipif(not cmu_daz_clips(), reason="shared cmu_daz data not found")
 
 
 # ------------------------------------------------------------------------------------- reading
@@ -167,9 +163,8 @@ def test_truncated_and_empty_motion(tmp_path: Path) -> None:
         read_bvh(tmp_path / "missing.bvh")
 
 
-@needs_shared
-def test_sample_of_shared_clips_loads_fast() -> None:
-    clips = sample_clips()
+def test_sample_of_shared_clips_loads_fast(shared_clips: list[Path]) -> None:
+    clips = sample_clips(shared_clips)
     assert {c.parent.name for c in clips} == {"bandai", "reactidle"}
     for clip in clips:
         start = time.perf_counter()
@@ -183,10 +178,9 @@ def test_sample_of_shared_clips_loads_fast() -> None:
             assert seconds < 0.2, (clip, seconds)
 
 
-@needs_shared
 @pytest.mark.slow
-def test_every_shared_clip_loads() -> None:
-    clips = shared_clips()
+def test_every_shared_clip_loads(shared_clips: list[Path]) -> None:
+    clips = shared_clips
     assert len(clips) >= 1175
     for clip in clips:
         bvh = read_bvh(clip)
@@ -201,18 +195,16 @@ def _check_cmu_daz(bvh: BvhData) -> None:
     assert np.all(np.isfinite(bvh.global_positions()))
 
 
-@needs_cmu_daz
-def test_sample_of_cmu_daz_clips_reads_in_centimetres() -> None:
-    clips = cmu_daz_clips()[::20]
+def test_sample_of_cmu_daz_clips_reads_in_centimetres(cmu_daz_clips: list[Path]) -> None:
+    clips = cmu_daz_clips[::20]
     assert {c.parent.name for c in clips} >= {"cmu_daz", "salsa"}
     for clip in clips:
         _check_cmu_daz(read_bvh(clip))
 
 
-@needs_cmu_daz
 @pytest.mark.slow
-def test_every_cmu_daz_clip_reads_in_centimetres() -> None:
-    clips = cmu_daz_clips()
+def test_every_cmu_daz_clip_reads_in_centimetres(cmu_daz_clips: list[Path]) -> None:
+    clips = cmu_daz_clips
     assert len(clips) >= 124
     for clip in clips:
         _check_cmu_daz(read_bvh(clip))

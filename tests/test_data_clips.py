@@ -3,6 +3,7 @@
 import os
 import shutil
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import pytest
@@ -10,11 +11,15 @@ import pytest
 from flex2anim.cli import main
 from flex2anim.data.clips import build_clip_cache, cache_key, load_clip_file, save_clip_file, synthetic_clip
 
-SHARED = Path(os.environ.get("FLEX2ANIM_SHARED", Path(__file__).resolve().parents[1] / ".." / "shared"))
-BANDAI = SHARED / "data" / "mocap" / "bandai"
 _FILES = ("dataset-1_walk_normal_001.bvh.gz", "dataset-2_raise-up-both-hands_normal_001.bvh.gz")
-needs_data = pytest.mark.skipif(not all((BANDAI / f).is_file() for f in _FILES),
-                                reason=f"shared mocap data not found under {BANDAI} (set FLEX2ANIM_SHARED)")
+
+
+@pytest.fixture()
+def bandai(shared_data: Callable[[str], Path]) -> Path:
+    """The shared Bandai folder with the two clips these tests use (skipped without them)."""
+    for name in _FILES:
+        shared_data(f"mocap/bandai/{name}")
+    return shared_data("mocap/bandai")
 
 
 def test_clip_file_round_trip(tmp_path):
@@ -36,12 +41,11 @@ def test_synthetic_clip_floor_at_zero():
     assert np.all(clip.root_positions[:, 1] > 0.5)
 
 
-@needs_data
-def test_cache_is_built_once_and_keyed_by_files(tmp_path):
+def test_cache_is_built_once_and_keyed_by_files(tmp_path, bandai):
     folder = tmp_path / "mocap"
     folder.mkdir()
     for name in _FILES:
-        shutil.copy(BANDAI / name, folder / name)
+        shutil.copy(bandai / name, folder / name)
     clips = build_clip_cache([folder], cache_dir=tmp_path / "cache", workers=1, progress=False)
     assert [c.name for c in clips] == sorted(_FILES)
     cached = list((tmp_path / "cache").glob("clips-*.npz"))
@@ -55,11 +59,10 @@ def test_cache_is_built_once_and_keyed_by_files(tmp_path):
     assert cache_key(sorted(folder.iterdir())) != old_key
 
 
-@needs_data
-def test_sample_command_writes_png(tmp_path, monkeypatch):
+def test_sample_command_writes_png(tmp_path, monkeypatch, bandai):
     monkeypatch.setenv("FLEX2ANIM_CACHE", str(tmp_path / "cache"))
     out = tmp_path / "sample.png"
-    main(["sample", "--data", str(BANDAI / _FILES[0]), "-o", str(out), "--seed", "1", "--views", "3"])
+    main(["sample", "--data", str(bandai / _FILES[0]), "-o", str(out), "--seed", "1", "--views", "3"])
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert out.stat().st_size < 300_000
 

@@ -1,7 +1,5 @@
 """Foot-contact labels: synthetic feet and a real Bandai walking clip."""
 
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,8 +9,6 @@ from flex2anim.kinematics import skeleton_points
 from flex2anim.rotations import quat_to_matrix
 from flex2anim.skeleton import ANKLE_JOINTS, FOOT_JOINTS, POINT_NAMES, Skeleton
 
-SHARED = Path(os.environ.get("FLEX2ANIM_SHARED", Path(__file__).resolve().parents[1] / ".." / "shared"))
-WALK = SHARED / "data" / "mocap" / "bandai" / "dataset-1_walk_normal_001.bvh.gz"
 
 
 def _feet(toe_heights: np.ndarray, toe_speed_x: np.ndarray, fps: float) -> np.ndarray:
@@ -47,11 +43,10 @@ def test_short_runs_removed_but_not_at_the_ends():
     np.testing.assert_array_equal(remove_short_runs(flags, False, 2), [1, 1, 1, 1, 1, 0, 0, 0, 1, 0, 0])
 
 
-@pytest.mark.skipif(not WALK.is_file(), reason=f"shared mocap data not found at {WALK} (set FLEX2ANIM_SHARED)")
-def test_real_walk_contacts_alternate():
+def test_real_walk_contacts_alternate(shared_data):
     from flex2anim.data.clips import load_clip
 
-    clip = load_clip(WALK)
+    clip = load_clip(shared_data("mocap/bandai/dataset-1_walk_normal_001.bvh.gz"))
     skeleton = Skeleton.from_bone_lengths(clip.bone_lengths)
     points = skeleton_points(skeleton, quat_to_matrix(clip.rotations.astype(np.float64)), clip.root_positions)
     np.testing.assert_array_equal(foot_contacts(points, clip.fps), clip.contacts)

@@ -7,10 +7,12 @@ import pytest
 import torch
 
 from flex2anim.cli import main
-from flex2anim.evaluation.pose2sim import shared_folder
 
-MOCAP = shared_folder() / "data" / "mocap" / "reactidle"
-pytestmark = pytest.mark.skipif(not MOCAP.is_dir(), reason="shared mocap data not found")
+
+@pytest.fixture(scope="module")
+def mocap(shared_data) -> Path:
+    """The shared ReActIdle clips (skipped without them)."""
+    return shared_data("mocap/reactidle")
 
 
 @pytest.fixture(scope="module")
@@ -24,9 +26,9 @@ def model_file(tmp_path_factory) -> Path:
     return path
 
 
-def test_eval_writes_json_and_markdown_tables(tmp_path, model_file, capsys):
+def test_eval_writes_json_and_markdown_tables(tmp_path, model_file, mocap, capsys):
     out = tmp_path / "eval"
-    main(["eval", "--data", str(MOCAP), "--model", str(model_file), "--clips", "1", "--frames", "32",
+    main(["eval", "--data", str(mocap), "--model", str(model_file), "--clips", "1", "--frames", "32",
           "--views", "1,2", "--no-ik", "--device", "cpu", "--out-dir", str(out)])
     report = json.loads((out / "eval.json").read_text())
     rows = report["rows"]
@@ -45,8 +47,8 @@ def test_eval_writes_json_and_markdown_tables(tmp_path, model_file, capsys):
     assert "wrote" in capsys.readouterr().out
 
 
-def test_eval_rejects_bad_views(tmp_path, capsys):
+def test_eval_rejects_bad_views(tmp_path, mocap, capsys):
     with pytest.raises(SystemExit) as exit_:
-        main(["eval", "--data", str(MOCAP), "--views", "0,x", "--out-dir", str(tmp_path)])
+        main(["eval", "--data", str(mocap), "--views", "0,x", "--out-dir", str(tmp_path)])
     assert exit_.value.code == 2
     assert "--views" in capsys.readouterr().err

@@ -7,13 +7,20 @@ import torch
 from flex2anim.errors import InputError
 from flex2anim.evaluation import pose2sim
 
-DEMO = pose2sim.demo_folder()
-TRIAL = DEMO / "S00_P00_SingleParticipant" / "S00_P00_T01_BalancingTrial"
-pytestmark = pytest.mark.skipif(not TRIAL.is_dir(), reason="Pose2Sim demo not in the shared data")
+
+@pytest.fixture(scope="module")
+def demo(shared_data):
+    """The Pose2Sim demo session (skipped without the shared data)."""
+    return shared_data("pose2sim_demo/S00_P00_SingleParticipant/S00_P00_T01_BalancingTrial").parents[1]
 
 
-def test_read_trc_of_the_demo():
-    trc = pose2sim.read_trc(TRIAL / "pose-3d" / "S00_P00_T01_BalancingTrial_0-100.trc")
+@pytest.fixture(scope="module")
+def trial(demo):
+    return demo / "S00_P00_SingleParticipant" / "S00_P00_T01_BalancingTrial"
+
+
+def test_read_trc_of_the_demo(trial):
+    trc = pose2sim.read_trc(trial / "pose-3d" / "S00_P00_T01_BalancingTrial_0-100.trc")
     assert trc.positions.shape == (100, 21, 3)
     assert trc.rate == 60.0
     assert trc.names[:3] == ("RHip", "RKnee", "RAnkle") and trc.names[-1] == "LWrist"
@@ -28,13 +35,13 @@ def test_read_trc_rejects_other_files(tmp_path):
         pose2sim.read_trc(bad)
 
 
-def test_trc_axes_reproject_onto_the_detections():
+def test_trc_axes_reproject_onto_the_detections(demo, trial):
     """CALIBRATION_FROM_TRC is right: the reference reprojects onto the 2D detections."""
     from flex2anim.keypoints import load_keypoints, to_input_joints
 
-    calibration = pose2sim.read_calibration(DEMO / "S00_Calibration" / "Calib_qualisys.toml")
-    trc = pose2sim.read_trc(TRIAL / "pose-3d" / "S00_P00_T01_BalancingTrial_0-100.trc")
-    joints = to_input_joints(load_keypoints([TRIAL / "pose-associated"]))[:, :, pose2sim.LIMB_INPUT]
+    calibration = pose2sim.read_calibration(demo / "S00_Calibration" / "Calib_qualisys.toml")
+    trc = pose2sim.read_trc(trial / "pose-3d" / "S00_P00_T01_BalancingTrial_0-100.trc")
+    joints = to_input_joints(load_keypoints([trial / "pose-associated"]))[:, :, pose2sim.LIMB_INPUT]
     camera = calibration.to_camera(pose2sim.limb_reference(trc))
     pixels = np.einsum("kij,ktpj->ktpi", calibration.matrices, camera)
     pixels = pixels[..., :2] / pixels[..., 2:]
@@ -43,13 +50,13 @@ def test_trc_axes_reproject_onto_the_detections():
     assert np.median(error) < 25.0  # pixels, on 1088 x 1920 images
 
 
-def test_dlt_with_the_real_calibration_matches_the_reference_and_flex_runs():
+def test_dlt_with_the_real_calibration_matches_the_reference_and_flex_runs(demo, trial):
     torch.manual_seed(0)
     from flex2anim.model import FlexNet, ModelConfig
 
     model = FlexNet(ModelConfig(channels=16, skeleton_channels=8, heads=2, encoder_blocks=1)).eval()
-    calibration = pose2sim.read_calibration(DEMO / "S00_Calibration" / "Calib_qualisys.toml")
-    rows = pose2sim.evaluate_trial(TRIAL, calibration, model, view_counts=(1, 4), refine=False)
+    calibration = pose2sim.read_calibration(demo / "S00_Calibration" / "Calib_qualisys.toml")
+    rows = pose2sim.evaluate_trial(trial, calibration, model, view_counts=(1, 4), refine=False)
     dlt = [r for r in rows if r.method.startswith("DLT")]
     assert {r.detections for r in dlt} == {"pose", "pose-associated"}
     assert all(r.pa_mpjpe < 40.0 and r.mpjpe < 50.0 for r in dlt)

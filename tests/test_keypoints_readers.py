@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import shutil
 from pathlib import Path
 
@@ -15,9 +14,12 @@ from flex2anim.keypoints.layouts import LAYOUTS
 
 REPO = Path(__file__).resolve().parents[1]
 FIXTURES = REPO / "tests" / "fixtures" / "keypoints"
-SHARED = Path(os.environ.get("FLEX2ANIM_SHARED", REPO.parent / "shared"))
-TRIAL = SHARED / "data" / "pose2sim_demo" / "S00_P00_SingleParticipant" / "S00_P00_T01_BalancingTrial"
-needs_demo = pytest.mark.skipif(not TRIAL.is_dir(), reason=f"Pose2Sim demo not found at {TRIAL} (set FLEX2ANIM_SHARED)")
+
+
+@pytest.fixture(scope="module")
+def trial(shared_data) -> Path:
+    """The Pose2Sim demo's balancing trial (skipped without the shared data)."""
+    return shared_data("pose2sim_demo/S00_P00_SingleParticipant/S00_P00_T01_BalancingTrial")
 
 
 def _openpose_people(path: Path) -> list[np.ndarray]:
@@ -25,23 +27,21 @@ def _openpose_people(path: Path) -> list[np.ndarray]:
     return [np.array(p["pose_keypoints_2d"]).reshape(-1, 3) for p in people if p.get("pose_keypoints_2d")]
 
 
-@needs_demo
-def test_pose2sim_trial_folder_loads_associated_cameras_with_calibration_size():
-    clip = load_keypoints([TRIAL])
+def test_pose2sim_trial_folder_loads_associated_cameras_with_calibration_size(trial):
+    clip = load_keypoints([trial])
     assert clip.layout == "body25b"  # detected from where the neck lies, not assumed
     assert [v.name for v in clip.views] == ["cam01", "cam02", "cam03", "cam04"]
     assert all((v.width, v.height, v.size_estimated) == (1088, 1920, False) for v in clip.views)
     # the demo's Config.toml leaves frame_rate commented out: the rate comes from the trial's videos
     assert clip.num_frames == 100 and clip.fps == 60.0 and not clip.warnings
-    assert f"fps 60 from the video {TRIAL.resolve() / 'videos' / 'cam01.mp4'} (no frame_rate in Config.toml)" in clip.notes
+    assert f"fps 60 from the video {trial.resolve() / 'videos' / 'cam01.mp4'} (no frame_rate in Config.toml)" in clip.notes
     # frame 10 of cam02 equals the file's only person
-    expected = _openpose_people(TRIAL / "pose-associated" / "cam02_json" / "cam02.0010.json")[0]
+    expected = _openpose_people(trial / "pose-associated" / "cam02_json" / "cam02.0010.json")[0]
     np.testing.assert_allclose(clip.views[1].keypoints[10], np.where(expected[:, 2:] > 0, expected, 0))
 
 
-@needs_demo
-def test_pose2sim_frame_without_person_is_missing():
-    clip = load_keypoints([TRIAL / "pose-associated" / "cam03_json"], fps=60)
+def test_pose2sim_frame_without_person_is_missing(trial):
+    clip = load_keypoints([trial / "pose-associated" / "cam03_json"], fps=60)
     assert clip.fps == 60.0 and clip.views[0].name == "cam03"
     assert np.all(clip.views[0].keypoints[52] == 0)  # Pose2Sim wrote {"people": [{}]} there
 
@@ -55,15 +55,14 @@ def _agreement(raw_clip, associated_clip) -> list[float]:
     return rates
 
 
-@needs_demo
-def test_person_selection_on_raw_detections_agrees_with_pose2sim_association(tmp_path):
-    associated = load_keypoints([TRIAL / "pose-associated"], fps=60)
-    raw = load_keypoints([TRIAL / "pose"], fps=60)
+def test_person_selection_on_raw_detections_agrees_with_pose2sim_association(trial, tmp_path):
+    associated = load_keypoints([trial / "pose-associated"], fps=60)
+    raw = load_keypoints([trial / "pose"], fps=60)
     assert min(_agreement(raw, associated)) > 0.995
     # The same with the people of every frame in reverse order: the choice must not rely on order.
     for camera in ("cam01_json", "cam02_json"):
         (tmp_path / "pose" / camera).mkdir(parents=True)
-        for path in sorted((TRIAL / "pose" / camera).glob("*.json")):
+        for path in sorted((trial / "pose" / camera).glob("*.json")):
             data = json.loads(path.read_text())
             data["people"] = data["people"][::-1]
             (tmp_path / "pose" / camera / path.name).write_text(json.dumps(data))
@@ -71,11 +70,10 @@ def test_person_selection_on_raw_detections_agrees_with_pose2sim_association(tmp
     assert min(_agreement(reversed_clip, associated)) > 0.995
 
 
-@needs_demo
-def test_missing_frame_files_are_missing_frames(tmp_path):
+def test_missing_frame_files_are_missing_frames(trial, tmp_path):
     camera = tmp_path / "cam01_json"
     camera.mkdir()
-    for path in sorted((TRIAL / "pose-associated" / "cam01_json").glob("*.json"))[:10]:
+    for path in sorted((trial / "pose-associated" / "cam01_json").glob("*.json"))[:10]:
         if path.name != "cam01.0004.json":
             shutil.copy(path, camera / path.name)
     clip = load_keypoints([camera], width=1088, height=1920, fps=60)
@@ -84,9 +82,8 @@ def test_missing_frame_files_are_missing_frames(tmp_path):
     assert np.any(clip.views[0].keypoints[5, :, 2] > 0)
 
 
-@needs_demo
-def test_size_estimated_without_calibration(tmp_path):
-    shutil.copytree(TRIAL / "pose-associated" / "cam02_json", tmp_path / "cam02_json")
+def test_size_estimated_without_calibration(trial, tmp_path):
+    shutil.copytree(trial / "pose-associated" / "cam02_json", tmp_path / "cam02_json")
     clip = load_keypoints([tmp_path / "cam02_json"])
     assert clip.fps == 30.0 and clip.warnings == (
         "fps unknown, assumed 30: the motion plays at the wrong speed unless the videos ran at 30 fps (pass --fps)",
@@ -164,13 +161,12 @@ def test_shipped_example_loads():
     assert all((v.width, v.height) == (1088, 1920) for v in clip.views)
 
 
-@needs_demo
-def test_body25_and_body25b_told_apart_by_the_neck(tmp_path):
+def test_body25_and_body25b_told_apart_by_the_neck(trial, tmp_path):
     """The demo's BODY_25B detections rewritten in BODY_25 order must be read as body25."""
     b25b, b25 = LAYOUTS["body25b"], LAYOUTS["body25"]
     camera = tmp_path / "cam02_json"
     camera.mkdir()
-    for path in sorted((TRIAL / "pose-associated" / "cam02_json").glob("*.json"))[:20]:
+    for path in sorted((trial / "pose-associated" / "cam02_json").glob("*.json"))[:20]:
         person = _openpose_people(path)[0]
         hips = person[[b25b.index("left_hip"), b25b.index("right_hip")]]
         mid_hip = [*(hips[:, :2].mean(axis=0)), hips[:, 2].min()]
@@ -178,4 +174,4 @@ def test_body25_and_body25b_told_apart_by_the_neck(tmp_path):
         (camera / path.name).write_text(json.dumps({"people": [{"pose_keypoints_2d": reordered.ravel().tolist()}]}))
     clip = load_keypoints([camera], fps=60)
     assert clip.layout == "body25"
-    assert load_keypoints([TRIAL / "pose-associated" / "cam02_json"], fps=60).layout == "body25b"
+    assert load_keypoints([trial / "pose-associated" / "cam02_json"], fps=60).layout == "body25b"

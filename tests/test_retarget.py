@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import gzip
 import hashlib
-import os
 import re
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import pytest
@@ -41,15 +41,22 @@ from flex2anim.rotations import euler_to_quat, matrix_to_quat, quat_to_matrix
 from flex2anim.skeleton import END_SITE_NAMES, JOINT_NAMES, NUM_JOINTS, POINT_NAMES, Skeleton
 
 FIXTURES = Path(__file__).parent / "fixtures" / "bvh"
-SHARED = Path(os.environ.get("FLEX2ANIM_SHARED", Path(__file__).resolve().parents[1].parent / "shared"))
-MOCAP = SHARED / "data" / "mocap"
-CMU_DAZ = SHARED / "data" / "cmu_daz"
-needs_shared = pytest.mark.skipif(not MOCAP.is_dir(), reason="shared mocap data not found")
-needs_cmu_daz = pytest.mark.skipif(not CMU_DAZ.is_dir(), reason="shared cmu_daz data not found")
 
 
-def sample_clips() -> list[Path]:
-    clips = find_mocap_files(MOCAP)
+@pytest.fixture(scope="module")
+def mocap_folder(shared_data: Callable[[str], Path]) -> Path:
+    """The shared mocap folder (the test is skipped without it)."""
+    return shared_data("mocap")
+
+
+@pytest.fixture(scope="module")
+def cmu_daz(shared_data: Callable[[str], Path]) -> Path:
+    """The shared cmu_daz folder (the test is skipped without it)."""
+    return shared_data("cmu_daz")
+
+
+def sample_clips(mocap_folder: Path) -> list[Path]:
+    clips = find_mocap_files(mocap_folder)
     return [c for c in clips if c.parent.name == "bandai"][::150] + [c for c in clips if c.parent.name == "reactidle"][:3]
 
 
@@ -120,10 +127,9 @@ def test_generic_matcher_reproduces_cmu_and_mixamo_presets() -> None:
     assert select_preset(mixamo).name == "mixamo"
 
 
-@needs_shared
-def test_presets_are_detected_and_the_generic_matcher_agrees() -> None:
-    bandai = read_bvh(sorted((MOCAP / "bandai").glob("*.bvh.gz"))[0])
-    reactidle = read_bvh(sorted((MOCAP / "reactidle").glob("*.bvh.gz"))[0])
+def test_presets_are_detected_and_the_generic_matcher_agrees(mocap_folder: Path) -> None:
+    bandai = read_bvh(sorted((mocap_folder / "bandai").glob("*.bvh.gz"))[0])
+    reactidle = read_bvh(sorted((mocap_folder / "reactidle").glob("*.bvh.gz"))[0])
     for bvh, name in ((bandai, "bandai"), (reactidle, "reactidle")):
         _, retargeting, _ = retarget_bvh(bvh)
         assert retargeting.preset.name == name
@@ -193,45 +199,40 @@ def test_canonical_bvh_round_trips_through_retargeting(tmp_path: Path) -> None:
     np.testing.assert_allclose(loaded.world_points()[:, :NUM_JOINTS], motion.world_points()[:, :NUM_JOINTS], atol=1e-5)
 
 
-@needs_shared
-def test_fk_reproduces_sample_of_shared_clips_within_1mm() -> None:
-    clips = sample_clips()
+def test_fk_reproduces_sample_of_shared_clips_within_1mm(mocap_folder: Path) -> None:
+    clips = sample_clips(mocap_folder)
     assert {c.parent.name for c in clips} == {"bandai", "reactidle"}
     for clip in clips:
         assert fk_error(clip) < 1e-3, clip
 
 
-@needs_shared
 @pytest.mark.slow
-def test_fk_reproduces_every_shared_clip_within_1mm() -> None:
-    clips = find_mocap_files(MOCAP)
+def test_fk_reproduces_every_shared_clip_within_1mm(mocap_folder: Path) -> None:
+    clips = find_mocap_files(mocap_folder)
     assert len(clips) >= 1175
     worst = max(fk_error(clip) for clip in clips)
     assert worst < 1e-3
 
 
-@needs_cmu_daz
-def test_fk_reproduces_sample_of_cmu_daz_clips_within_1mm() -> None:
-    clips = find_mocap_files(CMU_DAZ)[::20]
+def test_fk_reproduces_sample_of_cmu_daz_clips_within_1mm(cmu_daz: Path) -> None:
+    clips = find_mocap_files(cmu_daz)[::20]
     assert {c.parent.name for c in clips} >= {"cmu_daz", "salsa"}
     for clip in clips:
         assert fk_error(clip, "cmu_daz") < 1e-3, clip
 
 
-@needs_cmu_daz
 @pytest.mark.slow
-def test_fk_reproduces_every_cmu_daz_clip_within_1mm() -> None:
-    clips = find_mocap_files(CMU_DAZ)
+def test_fk_reproduces_every_cmu_daz_clip_within_1mm(cmu_daz: Path) -> None:
+    clips = find_mocap_files(cmu_daz)
     assert len(clips) >= 124
     worst = max(fk_error(clip, "cmu_daz") for clip in clips)
     assert worst < 1e-3
 
 
-@needs_cmu_daz
-def test_cmu_daz_preset_meaning_and_generic_agreement() -> None:
+def test_cmu_daz_preset_meaning_and_generic_agreement(cmu_daz: Path) -> None:
     """Walks face the root's +Z and knees flex about +X; the generic matcher finds the same joints."""
     for clip in ("08_01", "08_04", "12_01"):
-        motion = load_mocap_motion(CMU_DAZ / f"{clip}.bvh.gz")
+        motion = load_mocap_motion(cmu_daz / f"{clip}.bvh.gz")
         forward = quat_to_matrix(motion.rotations[1:, 0])[:, :, 2] * [1.0, 0.0, 1.0]
         velocity = np.diff(motion.root_positions, axis=0) * [1.0, 0.0, 1.0]
         cosine = (forward * velocity).sum(-1) / np.linalg.norm(forward, axis=-1) / np.maximum(
@@ -239,7 +240,7 @@ def test_cmu_daz_preset_meaning_and_generic_agreement() -> None:
         assert cosine.mean() > 0.9, clip
         knee = quat_to_matrix(motion.rotations[:, JOINT_NAMES.index("LeftLeg")])
         assert np.median(knee[:, 2, 1]) > 0.2 and np.abs(knee[:, 0, 1]).max() < 0.2, clip
-    generic = match_joint_names(source_skeleton(read_bvh(CMU_DAZ / "08_01.bvh.gz")))
+    generic = match_joint_names(source_skeleton(read_bvh(cmu_daz / "08_01.bvh.gz")))
     assert {k: v for k, v in generic.items() if k in JOINT_NAMES} == PRESETS["cmu_daz"].joints
 
 
@@ -265,22 +266,20 @@ def test_frame_rate_override_by_content_hash(tmp_path: Path, monkeypatch: pytest
         load_mocap_motion(plain, fps=0.0)
 
 
-@needs_cmu_daz
-def test_cmu_daz_salsa_clips_are_read_at_60_fps() -> None:
+def test_cmu_daz_salsa_clips_are_read_at_60_fps(cmu_daz: Path) -> None:
     """The override table names exactly the 28 salsa files; Indian and CMU clips keep 120 fps."""
-    salsa = find_mocap_files(CMU_DAZ / "acrnn" / "salsa")
+    salsa = find_mocap_files(cmu_daz / "acrnn" / "salsa")
     assert len(salsa) == len(FRAME_RATE_OVERRIDES) == 28
     declared = [int(re.search(r"Frames:\s*(\d+)", gzip.decompress(p.read_bytes()).decode()).group(1)) for p in salsa]
     assert set(zip(declared, map(bvh_sha256, salsa))) == set(FRAME_RATE_OVERRIDES)
     assert load_mocap_motion(salsa[0]).fps == 60.0
-    for other in (CMU_DAZ / "08_01.bvh.gz", CMU_DAZ / "acrnn" / "indian" / "04.bvh.gz"):
+    for other in (cmu_daz / "08_01.bvh.gz", cmu_daz / "acrnn" / "indian" / "04.bvh.gz"):
         assert load_mocap_motion(other).fps == pytest.approx(120.0, rel=1e-4)
 
 
-@needs_shared
-def test_bandai_walks_face_forward_and_knees_bend_about_x() -> None:
+def test_bandai_walks_face_forward_and_knees_bend_about_x(mocap_folder: Path) -> None:
     for pattern, sign in (("dataset-1_walk_normal_*", 1.0), ("dataset-1_walk-back_normal_*", -1.0)):
-        motion = load_mocap_motion(sorted((MOCAP / "bandai").glob(pattern + ".bvh.gz"))[0])
+        motion = load_mocap_motion(sorted((mocap_folder / "bandai").glob(pattern + ".bvh.gz"))[0])
         forward = quat_to_matrix(motion.rotations[1:, 0])[:, :, 2] * [1.0, 0.0, 1.0]
         velocity = np.diff(motion.root_positions, axis=0) * [1.0, 0.0, 1.0]
         cosine = (forward * velocity).sum(-1) / np.linalg.norm(forward, axis=-1) / np.maximum(
@@ -291,9 +290,8 @@ def test_bandai_walks_face_forward_and_knees_bend_about_x() -> None:
         assert np.median(knee[:, 2, 1]) > 0.2 and np.abs(knee[:, 0, 1]).max() < 0.2
 
 
-@needs_shared
-def test_to_canonical_lengths_keeps_rotations_and_stays_close() -> None:
-    clip = sorted((MOCAP / "bandai").glob("dataset-1_walk_normal_*.bvh.gz"))[0]
+def test_to_canonical_lengths_keeps_rotations_and_stays_close(mocap_folder: Path) -> None:
+    clip = sorted((mocap_folder / "bandai").glob("dataset-1_walk_normal_*.bvh.gz"))[0]
     motion, retargeting, points = retarget_bvh(read_bvh(clip))
     source = source_mapped_positions(retargeting, points)
     mapped = ~np.isnan(source[0, :, 0])
