@@ -9,7 +9,10 @@ import numpy as np
 import pytest
 
 from flex2anim.cli import main
-from flex2anim.data.clips import build_clip_cache, cache_key, load_clip_file, save_clip_file, synthetic_clip
+from flex2anim.data.clips import (
+    build_clip_cache, cache_key, load_clip_file, loading_sources, save_clip_file, synthetic_clip,
+)
+from flex2anim.data.contacts import ContactThresholds
 
 _FILES = ("dataset-1_walk_normal_001.bvh.gz", "dataset-2_raise-up-both-hands_normal_001.bvh.gz")
 
@@ -57,6 +60,27 @@ def test_cache_is_built_once_and_keyed_by_files(tmp_path, bandai):
     old_key = cache_key(sorted(folder.iterdir()))
     os.utime(folder / _FILES[0], ns=(1, 1))
     assert cache_key(sorted(folder.iterdir())) != old_key
+
+
+def test_cache_key_covers_the_code_and_the_options(tmp_path, monkeypatch):
+    """Every module that shapes a clip is hashed (found from the imports), and the thresholds."""
+    repo = Path(__file__).resolve().parents[1]
+    sources = {p.relative_to(repo).as_posix() for p in loading_sources()}
+    assert {"exporters/bvh.py", "flex2anim/skeleton.py", "flex2anim/rotations.py", "flex2anim/kinematics.py",
+            "flex2anim/motion.py", "flex2anim/mocap.py", "flex2anim/data/contacts.py", "flex2anim/data/clips.py"} <= sources
+    assert not any(name.startswith(("flex2anim/model/", "flex2anim/training/")) for name in sources)
+    clip = tmp_path / "a.bvh"
+    clip.write_text("x")
+    key = cache_key([clip])
+    assert cache_key([clip], ContactThresholds(floor_percentile=10.0)) != key
+    kinematics = next(p for p in loading_sources() if p.name == "kinematics.py")
+    original = Path.read_bytes
+
+    def edited(path: Path) -> bytes:
+        return original(path) + (b"# edited" if path == kinematics else b"")
+
+    monkeypatch.setattr(Path, "read_bytes", edited)
+    assert cache_key([clip]) != key
 
 
 def test_sample_command_writes_png(tmp_path, monkeypatch, bandai):

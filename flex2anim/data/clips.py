@@ -6,9 +6,10 @@ floor moved to ``y = 0`` and its foot contacts labelled (:mod:`flex2anim.data.co
 Cache: loading and retargeting ~1,200 BVH files takes minutes, so :func:`build_clip_cache`
 keeps all clips in ONE compressed ``.npz`` in the cache folder (``$FLEX2ANIM_CACHE`` or
 ``~/.cache/flex2anim``), named by a hash of every file's resolved path, modification time and
-size, :data:`CACHE_VERSION` and the source code of the loading modules (BVH reader,
-``flex2anim.mocap``, ``flex2anim.retarget``, contacts, this module): any change to the files or
-that code builds a new one.
+size, :data:`CACHE_VERSION`, the contact thresholds and the source of every project module this
+one imports, directly or not (BVH reader, mocap, retargeting, skeleton, rotations, kinematics,
+contacts, ...: found by reading the imports, :func:`loading_sources`): any change to the files,
+the options or that code builds a new one.
 
 Split: a clip is in the validation split when the first 8 hex digits of the SHA-1 of its file
 name (not the folder), read as a fraction of ``2**32``, are below ``val_fraction`` (5 %):
@@ -17,7 +18,9 @@ deterministic, independent of the folder and of which other clips exist.
 
 from __future__ import annotations
 
+import ast
 import hashlib
+import importlib.util
 import logging
 import multiprocessing
 import os
@@ -106,24 +109,65 @@ def default_cache_dir() -> Path:
     return Path(os.environ.get("FLEX2ANIM_CACHE") or Path.home() / ".cache" / "flex2anim")
 
 
-def _code_digest() -> bytes:
-    """SHA-1 of the source of the modules that make a clip (BVH reading to contact labels)."""
-    import exporters.bvh
-    import flex2anim.data.contacts
-    import flex2anim.mocap
-    import flex2anim.retarget
+_PROJECT_PACKAGES = ("flex2anim", "exporters")
 
+
+def _module_file(name: str) -> Path | None:
+    """The source file of project module ``name`` (found without importing it), or ``None`` when
+    ``name`` is not a module (e.g. a function imported from one)."""
+    spec = importlib.util.find_spec(name.split(".")[0])
+    if spec is None or not spec.submodule_search_locations:
+        return None
+    base = Path(next(iter(spec.submodule_search_locations))).joinpath(*name.split(".")[1:])
+    for path in (base / "__init__.py", base.with_suffix(".py")):
+        if path.is_file():
+            return path
+    return None
+
+
+def _imported_modules(tree: ast.Module) -> set[str]:
+    """Project modules named by the ``import`` statements anywhere in ``tree`` (absolute imports)."""
+    names: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+            names.update(f"{node.module}.{alias.name}" for alias in node.names)
+    return {n for n in names if n.split(".")[0] in _PROJECT_PACKAGES}
+
+
+def loading_sources(module: str = __name__) -> list[Path]:
+    """The source files of ``module`` and of every project module it imports, transitively (with
+    their packages' ``__init__``), sorted: the code whose change may change a loaded clip."""
+    seen: dict[str, Path] = {}
+    pending = [module]
+    while pending:
+        name = pending.pop()
+        parts = name.split(".")
+        for prefix in (".".join(parts[:i]) for i in range(1, len(parts) + 1)):
+            if prefix in seen:
+                continue
+            path = _module_file(prefix)
+            if path is None:
+                continue
+            seen[prefix] = path
+            pending.extend(_imported_modules(ast.parse(path.read_bytes())))
+    return sorted(set(seen.values()))
+
+
+def _code_digest() -> bytes:
+    """SHA-1 of the sources of :func:`loading_sources`."""
     digest = hashlib.sha1()
-    for module in (exporters.bvh, flex2anim.mocap, flex2anim.retarget, flex2anim.data.contacts):
-        digest.update(Path(module.__file__).read_bytes())
-    digest.update(Path(__file__).read_bytes())
+    for path in loading_sources():
+        digest.update(path.read_bytes())
     return digest.digest()
 
 
-def cache_key(paths: Sequence[Path]) -> str:
-    """Hex digest of the files' resolved paths, mtimes and sizes, the package and cache
-    versions and the source of the loading code (:func:`_code_digest`)."""
-    digest = hashlib.sha1(f"flex2anim {__version__} clips v{CACHE_VERSION}".encode())
+def cache_key(paths: Sequence[Path], thresholds: ContactThresholds = ContactThresholds()) -> str:
+    """Hex digest of the files' resolved paths, mtimes and sizes, the package and cache versions,
+    the contact ``thresholds`` and the source of the loading code (:func:`loading_sources`)."""
+    digest = hashlib.sha1(f"flex2anim {__version__} clips v{CACHE_VERSION} {thresholds!r}".encode())
     digest.update(_code_digest())
     for path in sorted(Path(p).resolve() for p in paths):
         stat = path.stat()
