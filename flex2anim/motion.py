@@ -107,7 +107,7 @@ def camera_poses(motion: Motion) -> tuple[np.ndarray, np.ndarray]:
     ``centre = p_root_world - R_world_from_cam @ p_root_cam``.
 
     Returns:
-        ``(rotations (K, T, 3, 3) world-from-camera, centres (K, T, 3) metres, world)``.
+        ``(rotations (K, T, 3, 3) world-from-camera, centres (K, T, 3) metres in the world)``.
         The camera frame is x right, y down, z forward.
     """
     if motion.cameras is None:

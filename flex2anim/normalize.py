@@ -19,7 +19,7 @@ with ``N = NUM_INPUT_JOINTS`` in ``skeleton.INPUT_JOINT_NAMES`` order; missing j
 
 Root depth: without intrinsics only ``z / f'`` is observable (``z`` the root's depth in metres,
 ``f'`` the focal length in image units): with weak perspective ``log_size ~ log(f' * S / z)``
-for a body of 3D size ``S``.  The model predicts ``z / f'`` (:data:`DEPTH_TARGET`); camera-frame
+for a body of 3D size ``S``.  The model predicts ``z / f'``; camera-frame
 root positions follow as ``(u, v, f') * z / f'`` with ``f'`` given or :data:`DEFAULT_FOCAL`.
 """
 
@@ -30,7 +30,6 @@ import numpy as np
 from flex2anim.skeleton import H36M_NAMES, NUM_INPUT_JOINTS
 
 INPUT_CHANNELS = NUM_INPUT_JOINTS * 3 + 3
-DEPTH_TARGET = "depth_over_focal"
 #: Focal length in image units assumed when the user gives none (about 53 degrees across the long side).
 DEFAULT_FOCAL = 1.0
 #: A view's frame with fewer detected input joints than this counts as empty.

@@ -50,9 +50,3 @@ def camera_to_pixels(points: np.ndarray, focal_px: np.ndarray, principal_px: np.
 def in_front(points: np.ndarray) -> np.ndarray:
     """``(..., P)`` bool: camera-frame points ``(..., P, 3)`` in front of the camera."""
     return points[..., 2] > MIN_DEPTH
-
-
-def inside_image(pixels: np.ndarray, image_size: np.ndarray) -> np.ndarray:
-    """``(K, T, P)`` bool: pixels ``(K, T, P, 2)`` inside images of ``(K, 2)`` (width, height)."""
-    size = image_size[:, None, None, :]
-    return np.all((pixels >= 0.0) & (pixels < size), axis=-1)

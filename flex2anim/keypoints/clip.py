@@ -77,10 +77,6 @@ class KeypointClip:
     def num_views(self) -> int:
         return len(self.views)
 
-    def stacked(self) -> np.ndarray:
-        """``(K, T, N, 3)`` keypoints of all views."""
-        return np.stack([view.keypoints for view in self.views])
-
 
 def finite_number(value: object) -> float | None:
     """``value`` as a float when it is a finite JSON number (not a bool), else None."""

@@ -77,11 +77,6 @@ def layout_names(layout: str) -> tuple[str, ...]:
         raise ValueError(f"unknown layout {layout!r} (known: {', '.join(LAYOUTS)})") from None
 
 
-def num_keypoints(layout: str) -> int:
-    """Number of keypoints of ``layout``."""
-    return len(layout_names(layout))
-
-
 def is_prefix_layout(layout: str, of: str) -> bool:
     """Whether ``layout``'s keypoints are the first keypoints of layout ``of`` (``coco17`` of
     ``wholebody133``, ``body25b`` or ``halpe26``), so that ``of`` data can be read as ``layout``."""
