@@ -38,12 +38,12 @@ import pygltflib as gl
 
 from exporters.mesh import body_mesh
 from flex2anim.atomic import atomic_write
+from flex2anim.camera import CAMERA_TO_Y_UP, DEFAULT_FOCAL
 from flex2anim.errors import InputError
 from flex2anim.kinematics import rest_positions
 from flex2anim.motion import Motion, camera_poses as implied_camera_poses
-from flex2anim.normalize import DEFAULT_FOCAL
 from flex2anim.rotations import matrix_to_quat, quat_make_continuous
-from flex2anim.world import CAMERA_TO_Y_UP, camera_view_motion
+from flex2anim.world import camera_view_motion
 
 _ZNEAR = 0.01
 _MOVE_TOLERANCE = 1e-5

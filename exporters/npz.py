@@ -41,7 +41,7 @@ import numpy as np
 
 from flex2anim.atomic import atomic_write
 from flex2anim.errors import InputError
-from flex2anim.motion import CameraTracks, Motion, camera_poses
+from flex2anim.motion import CameraTracks, Motion, camera_frame_points, camera_poses
 from flex2anim.rotations import matrix_to_quat, quat_to_matrix
 from flex2anim.skeleton import H36M_POINTS, Skeleton
 
@@ -78,18 +78,6 @@ def _h36m_indices(skeleton: Skeleton) -> list[int]:
     if missing:
         raise ValueError(f"the skeleton lacks the Human3.6M points {missing}")
     return [names.index(name) for name in H36M_POINTS]
-
-
-def camera_frame_points(motion: Motion) -> np.ndarray:
-    """``(K, T, J + E, 3)`` root-relative skeleton points in each camera frame, metres.
-
-    ``R_cam_from_world @ (p_world - root_world)`` with ``R_cam_from_world = R_root_cam @ R_root_world^T``.
-    """
-    if motion.cameras is None:
-        raise ValueError("the motion has no per-camera root tracks")
-    cam_from_world = quat_to_matrix(motion.cameras.root_rotations) @ np.swapaxes(motion.local_matrices()[None, :, 0], -1, -2)
-    relative = motion.world_points() - motion.root_positions[:, None]
-    return np.einsum("ktij,tpj->ktpi", cam_from_world, relative)
 
 
 def motion_to_arrays(motion: Motion) -> dict[str, np.ndarray]:

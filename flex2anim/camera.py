@@ -16,16 +16,34 @@ leading batch axes broadcast, so data synthesis, refinement and evaluation share
 
 from __future__ import annotations
 
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
+
+from flex2anim.arrays import is_tensor
 
 #: Points nearer than this (metres, along the optical axis) count as behind the camera.
 MIN_DEPTH = 0.05
 #: World up (Y up).
 WORLD_UP = np.array([0.0, 1.0, 0.0])
+#: Up in a camera frame (y points down).
+CAMERA_UP = np.array([0.0, -1.0, 0.0])
+#: A camera's Y-up frame (glTF's camera convention): camera coordinates rotated by pi about x
+#: (y down -> up, z forward -> back).
+CAMERA_TO_Y_UP = np.diag([1.0, -1.0, -1.0])
+#: Focal length in image units assumed when the user gives none (about 53 degrees across the long side).
+DEFAULT_FOCAL = 1.0
 
 Array = TypeVar("Array")
+
+
+def _einsum(subscripts: str, *operands: Any) -> Any:
+    """``einsum`` of numpy or torch, by the operands' kind (numpy's: the same bits as the code it replaced)."""
+    if any(is_tensor(x) for x in operands):
+        import torch
+
+        return torch.einsum(subscripts, *operands)
+    return np.einsum(subscripts, *operands)
 
 
 def world_to_camera(points: Array, world_from_camera: Array, centres: Array) -> Array:
@@ -39,12 +57,12 @@ def world_to_camera(points: Array, world_from_camera: Array, centres: Array) -> 
     Returns:
         ``(..., P, 3)`` camera-frame points (x right, y down, z forward); the leading axes broadcast.
     """
-    return (points - centres[..., None, :]) @ world_from_camera
+    return _einsum("...ji,...pj->...pi", world_from_camera, points - centres[..., None, :])
 
 
 def camera_to_world(points: Array, world_from_camera: Array, centres: Array) -> Array:
     """Inverse of :func:`world_to_camera`: ``R x + C`` for ``(..., P, 3)`` camera-frame points."""
-    return points @ world_from_camera.swapaxes(-1, -2) + centres[..., None, :]
+    return _einsum("...ij,...pj->...pi", world_from_camera, points) + centres[..., None, :]
 
 
 def project(points: Array, focal: Array | float) -> Array:
@@ -105,7 +123,7 @@ def root_tracks_to_cameras(
         ``(world-from-camera rotations (..., 3, 3), centres (..., 3))``.
     """
     world_from_camera = world_root_rotations @ camera_root_rotations.swapaxes(-1, -2)
-    centres = world_root_positions - (world_from_camera @ camera_root_positions[..., None])[..., 0]
+    centres = world_root_positions - _einsum("...ij,...j->...i", world_from_camera, camera_root_positions)
     return world_from_camera, centres
 
 
@@ -119,5 +137,5 @@ def cameras_to_root_tracks(
     """
     camera_from_world = world_from_camera.swapaxes(-1, -2)
     rotations = camera_from_world @ world_root_rotations
-    positions = (camera_from_world @ (world_root_positions - centres)[..., None])[..., 0]
+    positions = _einsum("...ij,...j->...i", camera_from_world, world_root_positions - centres)
     return rotations, positions

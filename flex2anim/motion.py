@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flex2anim.camera import root_tracks_to_cameras
 from flex2anim.kinematics import skeleton_points
 from flex2anim.rotations import quat_to_matrix
 from flex2anim.skeleton import Skeleton
@@ -103,8 +104,7 @@ class Motion:
 def camera_poses(motion: Motion) -> tuple[np.ndarray, np.ndarray]:
     """World poses of the cameras implied by the world root and the per-camera roots.
 
-    ``R_world_from_cam = R_root_world @ R_root_cam^T`` and
-    ``centre = p_root_world - R_world_from_cam @ p_root_cam``.
+    (:func:`flex2anim.camera.root_tracks_to_cameras`).
 
     Returns:
         ``(rotations (K, T, 3, 3) world-from-camera, centres (K, T, 3) metres in the world)``.
@@ -112,8 +112,17 @@ def camera_poses(motion: Motion) -> tuple[np.ndarray, np.ndarray]:
     """
     if motion.cameras is None:
         raise ValueError("the motion has no per-camera root tracks")
-    root_world = quat_to_matrix(motion.rotations[:, 0])
-    root_cam = quat_to_matrix(motion.cameras.root_rotations)
-    world_from_cam = root_world[None] @ np.swapaxes(root_cam, -1, -2)
-    centres = motion.root_positions[None] - np.einsum("ktij,ktj->kti", world_from_cam, motion.cameras.root_positions)
-    return world_from_cam, centres
+    return root_tracks_to_cameras(quat_to_matrix(motion.rotations[:, 0])[None], motion.root_positions[None],
+                                  quat_to_matrix(motion.cameras.root_rotations), motion.cameras.root_positions)
+
+
+def camera_frame_points(motion: Motion) -> np.ndarray:
+    """``(K, T, J + E, 3)`` root-relative skeleton points in each camera frame, metres.
+
+    ``R_cam_from_world @ (p_world - root_world)`` with ``R_cam_from_world = R_root_cam @ R_root_world^T``.
+    """
+    if motion.cameras is None:
+        raise ValueError("the motion has no per-camera root tracks")
+    cam_from_world = quat_to_matrix(motion.cameras.root_rotations) @ np.swapaxes(motion.local_matrices()[None, :, 0], -1, -2)
+    relative = motion.world_points() - motion.root_positions[:, None]
+    return np.einsum("ktij,tpj->ktpi", cam_from_world, relative)

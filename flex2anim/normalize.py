@@ -27,11 +27,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from flex2anim.camera import DEFAULT_FOCAL as DEFAULT_FOCAL  # noqa: F401 (re-exported: the depth convention's default)
 from flex2anim.skeleton import H36M_NAMES, NUM_INPUT_JOINTS
 
 INPUT_CHANNELS = NUM_INPUT_JOINTS * 3 + 3
-#: Focal length in image units assumed when the user gives none (about 53 degrees across the long side).
-DEFAULT_FOCAL = 1.0
 #: A view's frame with fewer detected input joints than this counts as empty.
 MIN_FRAME_JOINTS = 3
 _HIPS = (H36M_NAMES.index("left_hip"), H36M_NAMES.index("right_hip"))

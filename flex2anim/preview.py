@@ -35,10 +35,9 @@ from matplotlib.patches import Rectangle  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 from mpl_toolkits.mplot3d import Axes3D  # noqa: E402
 
-from exporters.npz import camera_frame_points  # noqa: E402
 from flex2anim.atomic import atomic_write  # noqa: E402
 from flex2anim.errors import InputError  # noqa: E402
-from flex2anim.motion import Motion  # noqa: E402
+from flex2anim.motion import Motion, camera_frame_points  # noqa: E402
 from flex2anim.skeleton import INPUT_INDICES, INPUT_JOINT_NAMES  # noqa: E402
 
 if TYPE_CHECKING:

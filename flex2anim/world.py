@@ -13,16 +13,13 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from flex2anim.camera import CAMERA_TO_Y_UP, CAMERA_UP
 from flex2anim.cleanup import UP, FloorPlane, fit_floor_plane, skeleton_points_chunked, sole_heights
 from flex2anim.errors import InputError
 from flex2anim.motion import Motion
 from flex2anim.rotations import matrix_to_quat, quat_to_matrix, rotation_between
 from flex2anim.skeleton import FOOT_JOINTS, JOINT_NAMES, Skeleton
 
-#: Up in an OpenCV camera frame (y points down).
-CAMERA_UP = np.array([0.0, -1.0, 0.0])
-#: The Y-up frame of a camera: camera coordinates rotated by pi about x (y down -> up, z forward -> back).
-CAMERA_TO_Y_UP = np.diag([1.0, -1.0, -1.0])
 _MIN_FLOOR_POINTS = 10
 _HIPS, _NECK = JOINT_NAMES.index("Hips"), JOINT_NAMES.index("Neck")
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from flex2anim.camera import cameras_to_root_tracks
 from flex2anim.motion import CameraTracks, Motion
 from flex2anim.skeleton import NUM_JOINTS, Skeleton
 
@@ -29,12 +30,12 @@ def synthetic_motion(frames: int = 12, views: int = 2, moving: bool = True, seed
     steps = np.arange(frames, dtype=np.float64)
     root = np.stack([0.05 * steps, 0.95 + 0.02 * np.sin(steps), 0.03 * steps], axis=-1)
     world_from_cam, centres = camera_rigs(frames, views, moving)
-    root_world = Rotation.from_quat(rotations[:, 0]).as_matrix()
-    cam_from_world = np.swapaxes(world_from_cam, -1, -2)
+    root_cam, root_positions_cam = cameras_to_root_tracks(
+        world_from_cam, centres, Rotation.from_quat(rotations[:, 0]).as_matrix()[None], root[None])
     cameras = CameraTracks(
         names=tuple(f"cam{k}" for k in range(views)),
-        root_rotations=Rotation.from_matrix((cam_from_world @ root_world[None]).reshape(-1, 3, 3)).as_quat().reshape(views, frames, 4),
-        root_positions=np.einsum("ktij,ktj->kti", cam_from_world, root[None] - centres),
+        root_rotations=Rotation.from_matrix(root_cam.reshape(-1, 3, 3)).as_quat().reshape(views, frames, 4),
+        root_positions=root_positions_cam,
     )
     contacts = rng.uniform(0.0, 1.0, (frames, 2))
     return Motion(Skeleton.from_bone_lengths(), rotations, root, 30.0, contacts, cameras)

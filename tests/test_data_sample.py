@@ -4,11 +4,12 @@ import numpy as np
 import pytest
 import torch
 
+from flex2anim.camera import look_at, world_to_camera
 from flex2anim.data.augment import leg_height, mirror_motion, random_bone_lengths, rest_height
-from flex2anim.data.cameras import look_at, roll_views, sample_camera
+from flex2anim.data.cameras import roll_views, sample_camera
 from flex2anim.data.clips import clip_split, split_clips, synthetic_clip
 from flex2anim.data.dataset import FlexDataset, collate, make_validation_batches
-from flex2anim.data.projection import camera_to_pixels, world_to_camera
+from flex2anim.data.projection import camera_to_pixels
 from flex2anim.data.sample import SampleConfig, make_sample
 from flex2anim.kinematics import skeleton_points
 from flex2anim.normalize import model_inputs
@@ -26,7 +27,7 @@ def test_projection_of_known_points():
     rotation = look_at(np.array([[0.0, 1.0, -5.0]]), np.array([[0.0, 1.0, 0.0]]))
     centres = np.array([[[0.0, 1.0, -5.0]]])
     points = np.array([[[0.0, 1.0, 0.0], [0.5, 1.0, 0.0], [0.0, 2.0, 0.0]]])
-    camera = world_to_camera(points, rotation[None], centres)
+    camera = world_to_camera(points[None], rotation[None], centres)
     # Looking along +Z with Y up: camera x = world -X, camera y = world -Y.
     np.testing.assert_allclose(camera[0, 0], [[0, 0, 5], [-0.5, 0, 5], [0, -1, 5]], atol=1e-12)
     pixels = camera_to_pixels(camera, np.array([[1000.0]]), np.array([[960.0, 540.0]]))
@@ -92,7 +93,7 @@ def test_sample_targets_are_consistent(clips):
         np.testing.assert_allclose(sample["root_depth"][k] * f_img, sample["root_camera"][k, :, 2], rtol=1e-5)
         # World FK through the camera pose equals the camera-frame points.
         world = skeleton_points(skeleton, sample["local_rotations"].astype(np.float64), sample["root_world"])
-        cam = world_to_camera(world, sample["camera_rotations"][k:k + 1].astype(np.float64),
+        cam = world_to_camera(world[None], sample["camera_rotations"][k:k + 1].astype(np.float64),
                               sample["camera_centres"][k:k + 1].astype(np.float64))[0]
         np.testing.assert_allclose(cam[:, 0], sample["root_camera"][k], atol=2e-4)
 
@@ -159,7 +160,7 @@ def test_moving_camera_moves_and_keeps_subject_in_view(clips):
     for _ in range(60):
         track = sample_camera(rng, root, 1.75, 30.0, moving=True)
         kinds.add(track.kind.split("+")[0])
-        cam = world_to_camera(root[:, None], track.rotations[None], track.centres[None])[0, :, 0]
+        cam = world_to_camera(root[None, :, None], track.rotations[None], track.centres[None])[0, :, 0]
         assert np.all(cam[:, 2] > 1.0)
         assert 1.95 <= np.linalg.norm((track.centres[0] - root.mean(0))[[0, 2]]) <= 10.05  # shake: +-cm
     assert kinds == {"orbit", "track", "dolly", "zoom", "handheld"}

@@ -11,13 +11,14 @@ from matplotlib.colors import to_rgb
 from PIL import Image
 
 from _synthetic_motion import camera_rigs, synthetic_motion
-from exporters.npz import camera_frame_points, write_npz
+from exporters.npz import write_npz
 import flex2anim.preview as preview_module
 from flex2anim.cli import main
 from flex2anim.errors import InputError
 from flex2anim.keypoints.clip import KeypointClip, View
 from flex2anim.keypoints.project_json import write_project_json
 from flex2anim.model.checkpoint import default_model_path
+from flex2anim.motion import camera_frame_points
 from flex2anim.preview import (
     KEYPOINT_COLOUR, SKELETON_COLOUR, render_animation, render_contact_sheet, weak_perspective_projection,
 )

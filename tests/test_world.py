@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from flex2anim.camera import CAMERA_TO_Y_UP
 from flex2anim.errors import InputError
 from flex2anim.kinematics import rest_positions, skeleton_points
 from flex2anim.motion import CameraTracks, Motion
 from flex2anim.skeleton import FOOT_JOINTS, NUM_JOINTS, Skeleton
 from flex2anim.world import (
-    CAMERA_TO_Y_UP,
     camera_to_world,
     camera_view_motion,
     fit_world_alignment,

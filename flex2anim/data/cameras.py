@@ -25,6 +25,8 @@ import numpy as np
 from scipy.signal import lfilter
 from scipy.spatial.transform import Rotation
 
+from flex2anim.camera import look_at
+
 #: (width, height, weight) of the image sizes drawn; about 70 % landscape, 30 % portrait.
 RESOLUTIONS: tuple[tuple[int, int, float], ...] = (
     (1920, 1080, 0.30), (1280, 720, 0.14), (3840, 2160, 0.10), (2704, 1520, 0.05),
@@ -33,7 +35,6 @@ RESOLUTIONS: tuple[tuple[int, int, float], ...] = (
 )
 MOVING_KINDS: tuple[str, ...] = ("orbit", "track", "dolly", "zoom", "handheld")
 _TRACKING_KINDS = ("orbit", "track", "dolly")
-_UP = np.array([0.0, 1.0, 0.0])
 
 
 @dataclass(frozen=True)
@@ -105,20 +106,6 @@ class CameraTrack:
     principal_px: np.ndarray
     image_size: np.ndarray
     kind: str
-
-
-def look_at(centres: np.ndarray, targets: np.ndarray) -> np.ndarray:
-    """``(..., 3, 3)`` world-from-camera rotations of cameras at ``centres`` ``(..., 3)``
-    looking at ``targets`` ``(..., 3)`` with no roll (camera x horizontal, y pointing down)."""
-    forward = targets - centres
-    forward = forward / np.linalg.norm(forward, axis=-1, keepdims=True)
-    right = np.cross(forward, _UP)
-    norm = np.linalg.norm(right, axis=-1, keepdims=True)
-    if np.any(norm < 1e-6):
-        raise ValueError("a camera looks straight up or down; its roll is undefined")
-    right = right / norm
-    down = np.cross(forward, right)
-    return np.stack([right, down, forward], axis=-1)
 
 
 def roll_matrices(angles: np.ndarray) -> np.ndarray:

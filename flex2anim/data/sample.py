@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from flex2anim.camera import in_front, world_to_camera
 from flex2anim.data.augment import (
     BoneLengthConfig,
     leg_height,
@@ -37,7 +38,7 @@ from flex2anim.data.augment import (
 from flex2anim.data.cameras import CameraConfig, draw_view_roll, rig_azimuths, roll_views, sample_camera
 from flex2anim.data.clips import Clip
 from flex2anim.data.noise import NoiseConfig, detector_keypoints, self_occluded
-from flex2anim.data.projection import camera_to_pixels, in_front, world_to_camera
+from flex2anim.data.projection import camera_to_pixels
 from flex2anim.kinematics import skeleton_points
 from flex2anim.normalize import model_inputs
 from flex2anim.resample import interpolate_linear, interpolate_quats
@@ -190,7 +191,7 @@ def make_sample(clip: Clip, rng: np.random.Generator, config: SampleConfig = Sam
     principal = np.stack([t.principal_px for t in tracks])
     image_size = np.stack([t.image_size for t in tracks])
 
-    camera_points = world_to_camera(world, cam_rot, centres)
+    camera_points = world_to_camera(world[None], cam_rot, centres)
     pixels = camera_to_pixels(camera_points[:, :, list(INPUT_INDICES)], focal, principal)
     if config.roll:
         rolls = np.array([draw_view_roll(rng, config.cameras) for _ in range(views)])

@@ -35,13 +35,14 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
+from flex2anim.camera import camera_to_world, world_to_camera
 from flex2anim.evaluation import metrics
 from flex2anim.evaluation.camera_perturbation import perturb_cameras
 from flex2anim.evaluation.essential import estimate_cameras, normalised_points
 from flex2anim.evaluation.ik_baseline import fit_skeleton
 from flex2anim.evaluation.report import MetricRow
 from flex2anim.evaluation.triangulation import (
-    camera_to_world, project, projection_matrices, triangulate, world_to_camera,
+    project, projection_matrices, triangulate,
 )
 from flex2anim.kinematics import rest_positions
 from flex2anim.skeleton import Skeleton

@@ -20,26 +20,15 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from flex2anim.evaluation.triangulation import project, projection_matrices, world_to_camera
+from flex2anim.camera import look_at, world_to_camera
+from flex2anim.evaluation.triangulation import project, projection_matrices
 from flex2anim.kinematics import skeleton_points
 from flex2anim.normalize import model_inputs
 from flex2anim.skeleton import (
     DEFAULT_BONE_LENGTHS, FOOT_JOINTS, INPUT_INDICES, NUM_JOINTS, Skeleton,
 )
 
-_UP = np.array([0.0, 1.0, 0.0])
 _IMAGE = (1280.0, 720.0)
-
-
-def look_at(centres: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """``(..., 3, 3)`` world-from-camera rotations of cameras at ``(..., 3)`` looking at ``target``
-    (x right, y down, z forward; world Y up)."""
-    forward = target - centres
-    forward = forward / np.linalg.norm(forward, axis=-1, keepdims=True)
-    right = np.cross(-_UP, forward)
-    right = right / np.linalg.norm(right, axis=-1, keepdims=True)
-    down = np.cross(forward, right)
-    return np.stack([right, down, forward], axis=-1)
 
 
 def synthetic_motion(rng: np.random.Generator, frames: int) -> tuple[np.ndarray, np.ndarray]:

@@ -1,6 +1,6 @@
-"""Pinhole cameras and confidence-weighted DLT triangulation, batch-first numpy.
+"""Pixel projection matrices and confidence-weighted DLT triangulation, batch-first numpy.
 
-Camera frames are OpenCV-like: x right, y down, z forward.  A camera is given by its
+The camera model is :mod:`flex2anim.camera`'s: camera frames are OpenCV-like: x right, y down, z forward.  A camera is given by its
 world-from-camera rotation ``R`` (``(..., 3, 3)``), its centre ``c`` in the world (metres), its
 focal length ``f`` and principal point ``(cx, cy)`` in pixels; a world point ``X`` is seen at
 ``x_cam = R^T (X - c)`` and the pixel ``(f x/z + cx, f y/z + cy)``.
@@ -38,16 +38,6 @@ def projection_matrices(
     cam_from_world = np.swapaxes(np.asarray(world_from_camera, dtype=np.float64), -1, -2)
     t = -(cam_from_world @ np.asarray(centres, dtype=np.float64)[..., None])
     return intrinsics_matrix(focal_px, principal_px) @ np.concatenate([cam_from_world, t], axis=-1)
-
-
-def world_to_camera(points: np.ndarray, world_from_camera: np.ndarray, centres: np.ndarray) -> np.ndarray:
-    """``(..., P, 3)`` world points in a camera's frame; the camera is ``(..., 3, 3)``, ``(..., 3)``."""
-    return np.einsum("...ji,...pj->...pi", world_from_camera, points - centres[..., None, :])
-
-
-def camera_to_world(points: np.ndarray, world_from_camera: np.ndarray, centres: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`world_to_camera`."""
-    return np.einsum("...ij,...pj->...pi", world_from_camera, points) + centres[..., None, :]
 
 
 def project(points: np.ndarray, projections: np.ndarray) -> np.ndarray:

@@ -11,25 +11,21 @@ from __future__ import annotations
 
 import numpy as np
 
+from flex2anim.camera import cameras_to_root_tracks, look_at
 from flex2anim.kinematics import skeleton_points
 from flex2anim.motion import CameraTracks, Motion
 from flex2anim.rotations import euler_to_quat, matrix_to_quat, quat_to_matrix
-from flex2anim.skeleton import ANKLE_JOINTS, JOINT_NAMES, NUM_JOINTS, POINT_NAMES, Skeleton
+from flex2anim.skeleton import (
+    ANKLE_JOINTS,
+    JOINT_NAMES,
+    NUM_JOINTS,
+    POINT_NAMES,
+    Skeleton,
+)
 
 #: Points that may touch the floor: ankles, toe bases and toe tips.
 _FOOT_POINTS = list(ANKLE_JOINTS) + [POINT_NAMES.index(n) for n in
                                      ("LeftToeBase", "RightToeBase", "LeftToeEnd", "RightToeEnd")]
-
-
-def _look_at(centres: np.ndarray, targets: np.ndarray) -> np.ndarray:
-    """``(T, 3, 3)`` world-from-camera rotations (x right, y down, z forward) of cameras at
-    ``centres (T, 3)`` looking at ``targets (T, 3)`` with the world's +Y up (metres, Y up)."""
-    forward = targets - centres
-    forward /= np.linalg.norm(forward, axis=-1, keepdims=True)
-    right = np.cross(forward, np.array([0.0, 1.0, 0.0]))
-    right /= np.linalg.norm(right, axis=-1, keepdims=True)
-    down = np.cross(forward, right)
-    return np.stack([right, down, forward], axis=-1)
 
 
 def walking_motion(num_frames: int = 48, fps: float = 30.0, cameras: bool = True) -> Motion:
@@ -70,9 +66,8 @@ def walking_motion(num_frames: int = 48, fps: float = 30.0, cameras: bool = True
         ]
         rotations_cam, positions_cam = [], []
         for centre in centres:
-            world_from_cam = _look_at(centre, root_positions)
-            cam_from_world = np.swapaxes(world_from_cam, -1, -2)
-            rotations_cam.append(matrix_to_quat(cam_from_world @ root_world))
-            positions_cam.append(np.einsum("tij,tj->ti", cam_from_world, root_positions - centre))
+            rotation, position = cameras_to_root_tracks(look_at(centre, root_positions), centre, root_world, root_positions)
+            rotations_cam.append(matrix_to_quat(rotation))
+            positions_cam.append(position)
         tracks = CameraTracks(("cam0", "cam1"), np.stack(rotations_cam), np.stack(positions_cam))
     return Motion(skeleton, rotations, root_positions, fps, cameras=tracks)
