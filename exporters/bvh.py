@@ -35,7 +35,7 @@ import numpy as np
 
 from flex2anim.atomic import atomic_write
 from flex2anim.errors import InputError
-from flex2anim.kinematics import forward_kinematics
+from flex2anim.kinematics import end_site_positions, forward_kinematics
 from flex2anim.motion import Motion
 from flex2anim.rotations import euler_to_matrix, matrix_to_euler, quat_to_matrix
 
@@ -163,9 +163,8 @@ class BvhData:
         pos, grot = forward_kinematics_varying(self.local_rotations(), translations, self.parents)
         if not end_sites or not self.end_sites:
             return pos
-        parents = [e.parent for e in self.end_sites]
-        offsets = np.stack([e.offset for e in self.end_sites])
-        ends = pos[:, parents] + np.einsum("feij,ej->fei", grot[:, parents], offsets)
+        parents = tuple(e.parent for e in self.end_sites)
+        ends = end_site_positions(pos, grot, parents, np.stack([e.offset for e in self.end_sites]))
         return np.concatenate([pos, ends], axis=1)
 
 
