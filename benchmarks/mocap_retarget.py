@@ -57,7 +57,7 @@ def main() -> None:
     for dataset in sorted({r["dataset"] for r in rows}):
         group = [r for r in rows if r["dataset"] == dataset]
 
-        def column(key: str) -> np.ndarray:
+        def column(key: str, group: list[dict] = group) -> np.ndarray:
             return np.array([r[key] for r in group])
 
         print(f"{dataset}: {len(group)} clips, median {np.median(column('frames')):.0f} frames, "

@@ -133,8 +133,7 @@ class BvhData:
                 groups.setdefault(order, []).append((j, cols))
         for order, members in groups.items():
             joints = [j for j, _ in members]
-            cols = np.array([c for _, c in members])
-            angles = np.deg2rad(self.frames[:, cols])
+            angles = np.deg2rad(self.frames[:, np.array([c for _, c in members])])
             if len(order) == 3:
                 out[:, joints] = euler_to_matrix(angles, order)
             else:

@@ -242,7 +242,7 @@ def write_npz(
     optional per-view ``image_sizes`` ``(K, 2)`` and ``image_size_estimated`` ``(K,)``, and with
     ``sync_offsets`` (``(K,)`` seconds per view, :mod:`flex2anim.sync`) and ``sync_confidence``
     (``(K,)`` in ``[0, 1]``) the keys ``sync_offsets`` and ``sync_confidence``."""
-    arrays = _file_arrays(motion, image_sizes, image_size_estimated)
+    arrays: dict[str, Any] = dict(_file_arrays(motion, image_sizes, image_size_estimated))
     if sync_offsets is not None:
         arrays["sync_offsets"] = np.asarray(sync_offsets, dtype=np.float64)
         arrays["sync_confidence"] = np.asarray(sync_confidence, dtype=np.float64)

@@ -16,11 +16,14 @@ leading batch axes broadcast, so data synthesis, refinement and evaluation share
 
 from __future__ import annotations
 
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
 from flex2anim.arrays import is_tensor
+
+if TYPE_CHECKING:
+    import torch
 
 #: Points nearer than this (metres, along the optical axis) count as behind the camera.
 MIN_DEPTH = 0.05
@@ -34,7 +37,7 @@ CAMERA_TO_Y_UP = np.diag([1.0, -1.0, -1.0])
 #: Focal length in image units assumed when the user gives none (about 53 degrees across the long side).
 DEFAULT_FOCAL = 1.0
 
-Array = TypeVar("Array")
+Array = TypeVar("Array", np.ndarray, "torch.Tensor")
 
 
 def _einsum(subscripts: str, *operands: Any) -> Any:

@@ -45,7 +45,7 @@ def _scipy(array: np.ndarray, shape: tuple[int, ...], convert: Callable[[np.ndar
     """Apply a scipy conversion to ``(..., *shape)`` as a flat batch, keeping the dtype."""
     batch = array.shape[: array.ndim - len(shape)]
     flat = np.asarray(array, dtype=np.float64).reshape((-1,) + shape)
-    if flat.shape[0] == 0:
+    if flat.size == 0:
         return np.zeros(batch + out_shape, dtype=array.dtype)
     return convert(flat).reshape(batch + out_shape).astype(array.dtype, copy=False)
 

@@ -1,8 +1,6 @@
 """Foot-contact labels: synthetic feet and a real Bandai walking clip."""
 
-
 import numpy as np
-import pytest
 
 from flex2anim.data.contacts import foot_contacts, remove_short_runs
 from flex2anim.kinematics import skeleton_points

@@ -76,7 +76,9 @@ def test_slerp_hits_keys_and_halfway():
     np.testing.assert_allclose(dots, 1.0, atol=1e-9)
     a, b, mid = quat_to_matrix(quats[1]), quat_to_matrix(quats[2]), quat_to_matrix(out[3])
     # The halfway rotation is equally far (in angle) from both keys.
-    angle = lambda r, s: np.arccos(np.clip((np.trace(np.swapaxes(r, -1, -2) @ s, axis1=-2, axis2=-1) - 1) / 2, -1, 1))
+    def angle(r: np.ndarray, s: np.ndarray) -> np.ndarray:
+        return np.arccos(np.clip((np.trace(np.swapaxes(r, -1, -2) @ s, axis1=-2, axis2=-1) - 1) / 2, -1, 1))
+
     np.testing.assert_allclose(angle(a, mid), angle(mid, b), atol=1e-7)
 
 

@@ -26,6 +26,7 @@ def model_file(tmp_path_factory) -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_eval_writes_json_and_markdown_tables(tmp_path, model_file, mocap, capsys):
     out = tmp_path / "eval"
     main(["eval", "--data", str(mocap), "--model", str(model_file), "--clips", "1", "--frames", "32",

@@ -50,6 +50,7 @@ def test_trc_axes_reproject_onto_the_detections(demo, trial):
     assert np.median(error) < 25.0  # pixels, on 1088 x 1920 images
 
 
+@pytest.mark.slow
 def test_dlt_with_the_real_calibration_matches_the_reference_and_flex_runs(demo, trial):
     torch.manual_seed(0)
     from flex2anim.model import FlexNet, ModelConfig

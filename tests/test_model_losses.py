@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from flex2anim.data.clips import synthetic_clip
@@ -83,6 +84,7 @@ def test_discriminator_loss_does_not_reach_the_generator() -> None:
     assert any(p.grad is not None and float(p.grad.abs().sum()) > 0 for p in discriminator.parameters())
 
 
+@pytest.mark.slow
 def test_a_few_steps_lower_the_loss_on_a_fixed_batch() -> None:
     torch.manual_seed(0)
     model = FlexNet(TINY)

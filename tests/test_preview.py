@@ -132,6 +132,7 @@ def test_preview_command(motion, tmp_path, capsys):
 
 
 @pytest.mark.skipif(not default_model_path().is_file(), reason="the shipped model is not in this checkout")
+@pytest.mark.slow
 def test_shipped_example_contact_sheet(tmp_path):
     import torch
 

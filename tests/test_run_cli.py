@@ -160,6 +160,7 @@ def test_missing_model_file(tmp_path: Path, capsys: pytest.CaptureFixture) -> No
 
 
 @pytest.mark.skipif(not (REPO / "flex2anim" / "models" / "flex_default.pt").is_file(), reason="shipped model not trained yet")
+@pytest.mark.slow
 def test_shipped_example_end_to_end(tmp_path: Path) -> None:
     outputs = [tmp_path / "balancing.bvh", tmp_path / "balancing.glb", tmp_path / "balancing.npz"]
     env = dict(os.environ, OMP_NUM_THREADS="1")

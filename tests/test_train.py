@@ -90,6 +90,7 @@ def test_train_writes_a_run_folder_with_a_loadable_model(straight_run) -> None:
     assert json.loads(state["counters"])["step"] == 4
 
 
+@pytest.mark.slow
 def test_resume_continues_and_matches_an_uninterrupted_run(tmp_path, clip_file, straight_run) -> None:
     _train(clip_file, tmp_path / "resumed", "--epochs", "1")
     _train(clip_file, tmp_path / "resumed", "--epochs", "2", "--resume")

@@ -7,12 +7,15 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from flex2anim.model import load_model
 from flex2anim.training.trainer import load_training_state
 
 from _train_helpers import TINY_SETTINGS, tiny_clip_file
 
 
+@pytest.mark.slow
 def test_two_cpu_processes_train_under_torchrun(tmp_path) -> None:
     data = tiny_clip_file(tmp_path / "clips.npz")
     run = tmp_path / "run"

@@ -4,7 +4,8 @@ For every camera ``k > 0`` the essential matrix between view 0 and view ``k`` is
 keypoint correspondences (all joints of all frames of a window) with the normalised eight-point
 algorithm inside RANSAC (Sampson distance), decomposed into the rotation and the direction of
 the translation (keeping the one of the four solutions that puts the most points in front of both
-cameras), and refined by minimising the robust (Huber) Sampson distance over all correspondences.  The pairwise baselines are then brought to one scale by comparing the depths in camera 0
+cameras), and refined by minimising the robust (Huber) Sampson distance over all correspondences.
+The pairwise baselines are then brought to one scale by comparing the depths in camera 0
 of the points each pair triangulates.  The result is up to one global scale: camera 0 is the
 reference (identity, origin) and ``|t_1| = 1``.
 

@@ -21,7 +21,7 @@ import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 import torch
@@ -32,6 +32,9 @@ from flex2anim.evaluation import metrics
 from flex2anim.evaluation.report import markdown_table
 from flex2anim.evaluation.triangulation import triangulate
 from flex2anim.skeleton import INPUT_JOINT_NAMES
+
+if TYPE_CHECKING:
+    from flex2anim.refine import RefineOptions, Refinement
 
 if sys.version_info >= (3, 11):
     import tomllib

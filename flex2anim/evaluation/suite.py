@@ -30,7 +30,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Callable, Sequence
+from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
 import torch
@@ -46,6 +46,9 @@ from flex2anim.evaluation.triangulation import (
 )
 from flex2anim.kinematics import rest_positions
 from flex2anim.skeleton import Skeleton
+
+if TYPE_CHECKING:
+    from flex2anim.refine import RefineOptions
 
 Sample = dict[str, np.ndarray]
 _EVAL = list(metrics.EVAL_POINTS)
