@@ -10,11 +10,12 @@ from typing import Callable
 import numpy as np
 import pytest
 
+from _synthetic_motion import synthetic_motion
 from exporters.bvh import UNIT_SCALES, BvhData, read_bvh, unwrap_euler, write_bvh
 from flex2anim.errors import InputError
 from flex2anim.motion import Motion
-from flex2anim.rotations import euler_to_matrix, euler_to_quat, matrix_to_euler
-from flex2anim.skeleton import Skeleton
+from flex2anim.rotations import euler_to_matrix, matrix_to_euler
+from flex2anim.skeleton import NUM_JOINTS
 
 FIXTURES = Path(__file__).parent / "fixtures" / "bvh"
 
@@ -213,17 +214,12 @@ def test_every_cmu_daz_clip_reads_in_centimetres(cmu_daz_clips: list[Path]) -> N
 # ------------------------------------------------------------------------------------- writing
 
 
-def _spinning_motion(frames: int = 90, seed: int = 0) -> Motion:
-    """Canonical skeleton; the root spins 2.5 turns about Y and every joint swings widely."""
-    rng = np.random.default_rng(seed)
-    skeleton = Skeleton.from_bone_lengths()
-    t = np.linspace(0.0, 1.0, frames)[:, None]
-    phases = rng.uniform(-np.pi, np.pi, (1, skeleton.num_joints, 3))
-    amplitude = rng.uniform(0.5, 3.0, (1, skeleton.num_joints, 3))
-    angles = amplitude * np.sin(2 * np.pi * t[..., None] + phases)
-    angles[:, 0] = np.stack([5 * np.pi * t[:, 0], 0.3 * np.sin(6 * t[:, 0]), 0.2 * np.cos(4 * t[:, 0])], axis=-1)
-    root = np.concatenate([np.sin(3 * t), 0.9 + 0.05 * t, np.cos(2 * t)], axis=1)
-    return Motion(skeleton, euler_to_quat(angles, "YXZ"), root, fps=29.97)
+def _spinning_motion(frames: int = 90) -> Motion:
+    """Every joint swings widely (up to 3 rad) while the root spins 2.5 turns about Y, barely tilting."""
+    amplitude = np.full(NUM_JOINTS, 3.0)
+    amplitude[0] = 0.02
+    root = np.stack([np.sin(3 * np.linspace(0, 1, frames)), np.full(frames, 0.9), np.cos(2 * np.linspace(0, 1, frames))], -1)
+    return synthetic_motion(frames, views=0, amplitude=amplitude, frequency=2 * np.pi / 90, spin_turns=2.5, root=root, fps=29.97)
 
 
 @pytest.mark.parametrize("units", ["m", "cm"])

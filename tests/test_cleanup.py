@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from _synthetic_motion import synthetic_motion
+
 from flex2anim.cleanup import (
     CleanupOptions,
     contact_labels,
@@ -20,14 +22,11 @@ from flex2anim.cleanup import (
     sole_heights,
 )
 from flex2anim.motion import CameraTracks, Motion, camera_poses
-from flex2anim.skeleton import FOOT_JOINTS, NUM_JOINTS, Skeleton
+from flex2anim.skeleton import FOOT_JOINTS
 
 
 def _standing_motion(frames: int, drift_per_frame: np.ndarray, cameras: bool = False) -> Motion:
     """T-pose with the root drifting linearly; feet 0.9 m below the root."""
-    skeleton = Skeleton.from_bone_lengths()
-    rotations = np.zeros((frames, NUM_JOINTS, 4))
-    rotations[..., 3] = 1.0
     root = np.array([0.0, 0.93, 0.0]) + np.arange(frames)[:, None] * drift_per_frame
     tracks = None
     if cameras:
@@ -37,7 +36,7 @@ def _standing_motion(frames: int, drift_per_frame: np.ndarray, cameras: bool = F
             root_rotations=np.broadcast_to(cam_rot, (1, frames, 4)).copy(),
             root_positions=np.broadcast_to([0.1, 0.2, 3.0], (1, frames, 3)).copy(),
         )
-    return Motion(skeleton=skeleton, rotations=rotations, root_positions=root, fps=30.0, cameras=tracks)
+    return synthetic_motion(frames, views=0, amplitude=0.0, root=root, cameras=tracks)
 
 
 def test_hysteresis_keeps_state_between_thresholds() -> None:

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from clients.synthetic import walking_motion
+from _synthetic_motion import walking_motion
 
 from flex2anim.motion import Motion, camera_poses
 from flex2anim.skeleton import JOINT_NAMES, POINT_NAMES

@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from _synthetic_motion import synthetic_motion
+
 from flex2anim.camera import CAMERA_TO_Y_UP
 from flex2anim.errors import InputError
 from flex2anim.kinematics import rest_positions, skeleton_points
@@ -104,15 +106,13 @@ def test_reference_view_choice() -> None:
 
 
 def _motion_with_cameras() -> Motion:
-    skeleton = Skeleton.from_bone_lengths()
-    rotations = np.zeros((4, NUM_JOINTS, 4))
-    rotations[..., 3] = 1.0
+    """T-pose walking diagonally, seen by two cameras with fixed views of its root."""
     cam_rot = np.stack([Rotation.from_euler("x", [[180.0]] * 4, degrees=True).as_quat(),
                         Rotation.from_euler("xy", [[180.0, 90.0]] * 4, degrees=True).as_quat()])
     cam_pos = np.broadcast_to([0.5, -0.1, 3.0], (2, 4, 3)).copy()
     cameras = CameraTracks(names=("a", "b"), root_rotations=cam_rot, root_positions=cam_pos)
     root = np.column_stack([np.arange(4.0), np.full(4, 0.9), np.arange(4.0)])
-    return Motion(skeleton=skeleton, rotations=rotations, root_positions=root, fps=30.0, cameras=cameras)
+    return synthetic_motion(4, amplitude=0.0, root=root, cameras=cameras)
 
 
 def test_camera_view_motion_is_the_camera_frame_turned_y_up() -> None:
