@@ -187,9 +187,9 @@ def build_gltf(
     """
     skeleton = motion.skeleton
     num_joints = skeleton.num_joints
-    points = skeleton.joint_names + skeleton.end_site_names
-    parents = skeleton.parents + skeleton.end_site_parents
-    offsets = np.concatenate([skeleton.offsets, skeleton.end_site_offsets])
+    points = skeleton.point_names
+    parents = skeleton.point_parents
+    offsets = skeleton.point_offsets
     rest_root = np.array([0.0, -rest_positions(skeleton)[:, 1].min(), 0.0])
     names = motion.cameras.names if motion.cameras is not None else ()
     if camera_poses is None and motion.cameras is not None:

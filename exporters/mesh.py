@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from flex2anim.kinematics import rest_positions
+from flex2anim.kinematics import rest_height, rest_positions
 from flex2anim.skeleton import BONE_NAMES, POINT_BONES, POINT_NAMES, Skeleton
 
 #: Capsule radius (metres, for a 1.75 m body) of each bone of the canonical skeleton.
@@ -46,7 +46,7 @@ class BodyMesh:
 
 def _bone_radius(skeleton: Skeleton, point: int, length: float, scale: float) -> float:
     """Radius of the capsule from ``point``'s parent to ``point``; 0 for no capsule."""
-    canonical = skeleton.joint_names + skeleton.end_site_names == POINT_NAMES
+    canonical = skeleton.point_names == POINT_NAMES
     if canonical:
         return _BONE_RADII[BONE_NAMES[POINT_BONES[point]]] * scale
     return float(np.clip(0.25 * length, 0.02 * scale, 0.12 * scale))
@@ -76,8 +76,8 @@ def body_mesh(skeleton: Skeleton, root_position: np.ndarray | None = None) -> Bo
     points = rest_positions(skeleton)
     if root_position is not None:
         points = points + np.asarray(root_position, dtype=np.float64)
-    parents = skeleton.parents + skeleton.end_site_parents
-    scale = skeleton.rest_height() / _REFERENCE_HEIGHT
+    parents = skeleton.point_parents
+    scale = rest_height(skeleton) / _REFERENCE_HEIGHT
     parts: list[trimesh.Trimesh] = []
     owners: list[int] = []
     for point in range(1, len(parents)):

@@ -73,7 +73,7 @@ class MotionFile:
 
 
 def _h36m_indices(skeleton: Skeleton) -> list[int]:
-    names = skeleton.joint_names + skeleton.end_site_names
+    names = skeleton.point_names
     missing = [name for name in H36M_POINTS if name not in names]
     if missing:
         raise ValueError(f"the skeleton lacks the Human3.6M points {missing}")
@@ -98,9 +98,9 @@ def motion_to_arrays(motion: Motion) -> dict[str, np.ndarray]:
     contacts = np.zeros((frames, 2)) if motion.contacts is None else motion.contacts
     arrays = {
         "fps": np.float64(motion.fps),
-        "joint_names": np.array(skeleton.joint_names + skeleton.end_site_names, dtype=str),
-        "parents": np.array(skeleton.parents + skeleton.end_site_parents, dtype=np.int64),
-        "offsets": np.concatenate([skeleton.offsets, skeleton.end_site_offsets]).astype(np.float32),
+        "joint_names": np.array(skeleton.point_names, dtype=str),
+        "parents": np.array(skeleton.point_parents, dtype=np.int64),
+        "offsets": skeleton.point_offsets.astype(np.float32),
         "rotations": np.concatenate([motion.rotations, identity], axis=1).astype(np.float32),
         "root_positions": motion.root_positions.astype(np.float32),
         "contacts": np.asarray(contacts, dtype=np.float32),

@@ -38,7 +38,7 @@ from flex2anim.normalize import DEFAULT_FOCAL, model_inputs, pixels_to_image_uni
 from flex2anim.refine import NetworkAnswer, Refinement, RefineOptions, refine
 from flex2anim.resample import resample_outputs, to_model_rate
 from flex2anim.rotations import matrix_to_quat, quat_make_continuous
-from flex2anim.skeleton import FOOT_JOINTS, INPUT_JOINT_NAMES, NUM_BONES, NUM_JOINTS, Skeleton
+from flex2anim.skeleton import FOOT_JOINTS, INPUT_JOINT_NAMES, MIN_BONE_LENGTH, NUM_BONES, NUM_JOINTS, Skeleton
 from flex2anim.world import (
     CAMERA_UP,
     WorldAlignment,
@@ -63,7 +63,6 @@ MAX_DEPTH_RATIO = 2.0
 #: Refinement needs this many views (one view gives no multi-view evidence to refine with).
 MIN_REFINE_VIEWS = 2
 _HIP_INPUTS = (INPUT_JOINT_NAMES.index("left_hip"), INPUT_JOINT_NAMES.index("right_hip"))
-_MIN_BONE_LENGTH = 1e-3
 
 
 @dataclass(frozen=True)
@@ -412,7 +411,7 @@ def answer_to_motion(
     cleanup = options.cleanup
     views = len(view_names)
     _check_focal_count(options, views)
-    skeleton = Skeleton.from_bone_lengths(np.maximum(answer.bone_lengths.astype(np.float64), _MIN_BONE_LENGTH))
+    skeleton = Skeleton.from_bone_lengths(np.maximum(answer.bone_lengths.astype(np.float64), MIN_BONE_LENGTH))
     local = answer.local_rotations
     cam_rotations = answer.root_rotations.astype(np.float64)
     cam_positions = answer.root_positions.astype(np.float64)

@@ -163,3 +163,9 @@ def rest_positions(skeleton: Skeleton) -> np.ndarray:
     """``(J + E, 3)`` positions of the rest pose (identity rotations, root at the origin)."""
     eye = np.broadcast_to(np.eye(3), (skeleton.num_joints, 3, 3)).copy()
     return skeleton_points(skeleton, eye)
+
+
+def rest_height(skeleton: Skeleton) -> float:
+    """Height in metres of the T-pose, from the lowest to the highest point."""
+    y = rest_positions(skeleton)[:, 1]
+    return float(y.max() - y.min())

@@ -158,8 +158,8 @@ def _setup_3d(axes: Axes3D, points: np.ndarray) -> None:
 
 def _skeleton_lines(axes: Axes3D, motion: Motion, points: np.ndarray, alpha: float = 1.0) -> list:
     """Draw the bones of one frame's ``(J + E, 3)`` world points; return the line artists."""
-    parents = motion.skeleton.parents + motion.skeleton.end_site_parents
-    names = motion.skeleton.joint_names + motion.skeleton.end_site_names
+    parents = motion.skeleton.point_parents
+    names = motion.skeleton.point_names
     lines = []
     for child in range(1, len(parents)):
         colour = LEFT_COLOUR if names[child].startswith("Left") else RIGHT_COLOUR if names[child].startswith("Right") else SKELETON_COLOUR

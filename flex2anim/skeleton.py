@@ -84,6 +84,10 @@ END_SITE_PARENTS: tuple[int, ...] = tuple(JOINT_NAMES.index(row[1]) for row in _
 
 #: All points (joints then end sites) in one list; end sites follow the joints.
 POINT_NAMES: tuple[str, ...] = JOINT_NAMES + END_SITE_NAMES
+#: The parent joint of every point (-1 for the root).
+POINT_PARENTS: tuple[int, ...] = PARENTS + END_SITE_PARENTS
+#: Metres: the shortest bone a reconstructed or retargeted skeleton may have.
+MIN_BONE_LENGTH = 1e-3
 
 #: For every joint and end site, the index of its bone in ``BONE_NAMES`` (-1 for the root).
 POINT_BONES: tuple[int, ...] = tuple(
@@ -209,6 +213,21 @@ class Skeleton:
     def num_joints(self) -> int:
         return len(self.joint_names)
 
+    @property
+    def point_names(self) -> tuple[str, ...]:
+        """``J + E`` names: the joints, then the end sites."""
+        return self.joint_names + self.end_site_names
+
+    @property
+    def point_parents(self) -> tuple[int, ...]:
+        """``J + E`` parent joints of the joints, then of the end sites (-1 for the root)."""
+        return self.parents + self.end_site_parents
+
+    @property
+    def point_offsets(self) -> np.ndarray:
+        """``(J + E, 3)`` rest offsets of the joints, then of the end sites."""
+        return np.concatenate([self.offsets, self.end_site_offsets])
+
     @classmethod
     def from_bone_lengths(cls, lengths: np.ndarray | None = None) -> "Skeleton":
         """The canonical skeleton with the given ``(NUM_BONES,)`` lengths (default: adult)."""
@@ -232,10 +251,3 @@ class Skeleton:
         if self.joint_names != JOINT_NAMES or self.end_site_names != END_SITE_NAMES:
             raise ValueError("bone_lengths() needs the canonical joint and end-site names")
         return offsets_to_bone_lengths(np.concatenate([self.offsets, self.end_site_offsets]))
-
-    def rest_height(self) -> float:
-        """Height in metres of the T-pose, from the lowest to the highest point."""
-        from flex2anim.kinematics import rest_positions
-
-        y = rest_positions(self)[:, 1]
-        return float(y.max() - y.min())

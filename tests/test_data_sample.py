@@ -11,6 +11,7 @@ from flex2anim.data.clips import clip_split, split_clips, synthetic_clip
 from flex2anim.data.dataset import FlexDataset, collate, make_validation_batches
 from flex2anim.data.projection import camera_to_pixels
 from flex2anim.data.sample import SampleConfig, make_sample
+from flex2anim.kinematics import rest_height as kinematics_rest_height
 from flex2anim.kinematics import skeleton_points
 from flex2anim.normalize import model_inputs
 from flex2anim.resample import interpolate_quats
@@ -49,7 +50,7 @@ def test_bone_lengths_symmetric_and_in_height_range():
     for _ in range(200):
         lengths = random_bone_lengths(rng)
         skeleton = Skeleton.from_bone_lengths(lengths)
-        heights.append(skeleton.rest_height())
+        heights.append(kinematics_rest_height(skeleton))
         assert abs(rest_height(lengths) - heights[-1]) < 1e-12
         assert lengths.shape == (len(BONE_NAMES),)
     assert 1.44 < min(heights) and max(heights) < 2.01

@@ -4,7 +4,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from flex2anim import skeleton as S
-from flex2anim.kinematics import forward_kinematics, rest_positions, skeleton_points
+from flex2anim.kinematics import forward_kinematics, rest_height, rest_positions, skeleton_points
 from flex2anim.motion import Motion
 
 
@@ -23,7 +23,7 @@ def test_rest_pose_is_t_pose_y_up_facing_z():
     assert abs(p["LeftHand"][1] - p["RightHand"][1]) < 1e-12  # arms horizontal
     assert p["HeadTop"][1] > p["Spine1"][1] > p["Hips"][1] > p["LeftFoot"][1]
     assert p["LeftToeEnd"][2] > p["LeftFoot"][2]  # toes point to +Z
-    assert 1.6 < skel.rest_height() < 1.9
+    assert 1.6 < rest_height(skel) < 1.9
 
 
 def test_symmetry_and_lengths_round_trip():

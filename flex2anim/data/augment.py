@@ -13,10 +13,9 @@ import numpy as np
 from flex2anim.skeleton import (
     BONE_NAMES,
     DEFAULT_BONE_LENGTHS,
-    END_SITE_PARENTS,
     JOINT_MIRROR,
     JOINT_NAMES,
-    PARENTS,
+    POINT_PARENTS,
     bone_lengths_to_offsets,
 )
 
@@ -28,7 +27,6 @@ BONE_GROUPS: dict[str, tuple[str, ...]] = {
     "arms": ("collar_root", "collar", "upper_arm", "forearm", "hand"),
 }
 _LEG_CHAIN = tuple(JOINT_NAMES.index(n) for n in ("LeftLeg", "LeftFoot", "LeftToeBase"))
-_POINT_PARENTS = PARENTS + END_SITE_PARENTS
 
 
 @dataclass(frozen=True)
@@ -68,7 +66,7 @@ def rest_height(lengths: np.ndarray) -> float:
     offsets = bone_lengths_to_offsets(np.asarray(lengths, dtype=np.float64))
     heights = np.zeros(len(offsets))
     for point in range(1, len(offsets)):
-        heights[point] = heights[_POINT_PARENTS[point]] + offsets[point, 1]
+        heights[point] = heights[POINT_PARENTS[point]] + offsets[point, 1]
     return float(heights.max() - heights.min())
 
 

@@ -17,8 +17,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from flex2anim.atomic import atomic_write  # noqa: E402
-from flex2anim.kinematics import skeleton_points  # noqa: E402
-from flex2anim.skeleton import END_SITE_PARENTS, INPUT_JOINT_NAMES, PARENTS, Skeleton  # noqa: E402
+from flex2anim.kinematics import rest_height, skeleton_points  # noqa: E402
+from flex2anim.skeleton import INPUT_JOINT_NAMES, POINT_PARENTS, Skeleton  # noqa: E402
 
 _INPUT_BONES = tuple(
     (INPUT_JOINT_NAMES.index(a), INPUT_JOINT_NAMES.index(b))
@@ -32,7 +32,6 @@ _INPUT_BONES = tuple(
     )
 )
 _LEFT = {i for i, n in enumerate(INPUT_JOINT_NAMES) if n.startswith("left")}
-_POINT_PARENTS = PARENTS + END_SITE_PARENTS
 
 
 def _plot_xyz(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -67,7 +66,7 @@ def render_sample(sample: dict[str, np.ndarray], path: str | Path, frame: int | 
     for view in range(views):
         _draw_view(right.add_subplot(rows, columns, view + 1), sample, view, frame, colours[view])
     figure.suptitle(f"frame {frame} of {frames} at {float(sample['fps']):.0f} fps, {views} view(s), "
-                    f"body height {skeleton.rest_height():.2f} m", fontsize=11)
+                    f"body height {rest_height(skeleton):.2f} m", fontsize=11)
     with atomic_write(path, "wb") as handle:
         figure.savefig(handle, format="png", dpi=dpi)
     plt.close(figure)
@@ -75,7 +74,7 @@ def render_sample(sample: dict[str, np.ndarray], path: str | Path, frame: int | 
 
 def _draw_scene(axes, sample: dict[str, np.ndarray], world: np.ndarray, frame: int, colours: np.ndarray) -> None:
     pose = world[frame]
-    for child, parent in enumerate(_POINT_PARENTS):
+    for child, parent in enumerate(POINT_PARENTS):
         if parent >= 0:
             axes.plot(*_plot_xyz(pose[[parent, child]]), color="black", lw=2)
     axes.plot(*_plot_xyz(world[:, 0]), color="grey", lw=1, ls=":")

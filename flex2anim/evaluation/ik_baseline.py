@@ -29,7 +29,7 @@ from flex2anim.evaluation.metrics import EVAL_POINTS
 from flex2anim.kinematics import end_site_positions, forward_kinematics
 from flex2anim.skeleton import (
     DEFAULT_BONE_LENGTHS, END_SITE_PARENTS, NUM_BONES, NUM_JOINTS, PARENTS, POINT_BONES,
-    POINT_DIRECTIONS, POINT_NAMES, bone_lengths_to_offsets,
+    POINT_DIRECTIONS, POINT_NAMES, POINT_PARENTS, bone_lengths_to_offsets,
 )
 
 #: For each joint, the evaluation point whose direction from the joint sets its initial rotation.
@@ -40,7 +40,6 @@ _AIM: dict[str, str] = {
     "LeftArm": "LeftForeArm", "LeftForeArm": "LeftHand",
     "RightArm": "RightForeArm", "RightForeArm": "RightHand",
 }
-_POINT_PARENTS = PARENTS + END_SITE_PARENTS
 
 
 @dataclass(frozen=True)
@@ -69,7 +68,7 @@ def _measured_lengths(targets: np.ndarray) -> np.ndarray:
     full[:, list(EVAL_POINTS)] = targets
     for bone in range(NUM_BONES):
         spans = [
-            np.linalg.norm(full[:, i] - full[:, _POINT_PARENTS[i]], axis=-1)
+            np.linalg.norm(full[:, i] - full[:, POINT_PARENTS[i]], axis=-1)
             for i, b in enumerate(POINT_BONES) if b == bone and i > 0
         ]
         values = np.concatenate(spans)
@@ -117,7 +116,7 @@ def _rest_span(point: int, joint: int, offsets: np.ndarray) -> np.ndarray:
     span = np.zeros(3)
     while point != joint:
         span += offsets[point]
-        point = _POINT_PARENTS[point]
+        point = POINT_PARENTS[point]
     return span
 
 
@@ -153,7 +152,7 @@ def _ancestors(point: int) -> list[int]:
     """Joints strictly above ``point`` (an index into ``POINT_NAMES``), nearest first."""
     chain = []
     while point > 0:
-        point = _POINT_PARENTS[point]
+        point = POINT_PARENTS[point]
         chain.append(point)
     return chain
 
@@ -240,8 +239,8 @@ def _fit_lengths(
     for e, q in enumerate(EVAL_POINTS):
         k = q
         while k > 0:
-            design[:, e, :, POINT_BONES[k]] += global_rot[:, _POINT_PARENTS[k]] @ POINT_DIRECTIONS[k]
-            k = _POINT_PARENTS[k]
+            design[:, e, :, POINT_BONES[k]] += global_rot[:, POINT_PARENTS[k]] @ POINT_DIRECTIONS[k]
+            k = POINT_PARENTS[k]
     sqrt_w = np.sqrt(weights)[:, :, None, None]
     a = (sqrt_w * design).reshape(-1, NUM_BONES)
     b = (sqrt_w[..., 0] * (np.nan_to_num(target) - roots[:, None])).ravel()
