@@ -34,7 +34,7 @@ from flex2anim.cleanup import (
 )
 from flex2anim.errors import InputError
 from flex2anim.motion import CameraTracks, Motion
-from flex2anim.normalize import DEFAULT_FOCAL, model_inputs, pixels_to_image_units
+from flex2anim.normalize import CENTRE_CHANNELS, DEFAULT_FOCAL, model_inputs, pixels_to_image_units
 from flex2anim.refine import NetworkAnswer, Refinement, RefineOptions, refine
 from flex2anim.resample import resample_outputs, to_model_rate
 from flex2anim.rotations import matrix_to_quat, quat_make_continuous
@@ -305,7 +305,7 @@ def pelvis_image_units(inputs: np.ndarray, valid: np.ndarray) -> np.ndarray:
         inputs: ``(K, T, C)`` normalised inputs.
         valid: ``(K, T)`` bool.
     """
-    centre = inputs[..., -3:-1].astype(np.float64)
+    centre = inputs[..., CENTRE_CHANNELS].astype(np.float64)
     frames = np.arange(inputs.shape[1])
     out = centre.copy()
     for view in range(inputs.shape[0]):

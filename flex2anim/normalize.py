@@ -31,6 +31,12 @@ from flex2anim.camera import DEFAULT_FOCAL as DEFAULT_FOCAL  # noqa: F401 (re-ex
 from flex2anim.skeleton import H36M_NAMES, NUM_INPUT_JOINTS
 
 INPUT_CHANNELS = NUM_INPUT_JOINTS * 3 + 3
+#: The channels of that layout: the normalised pose ``x, y, c`` per joint (and its confidences ``c``),
+#: the centre ``(u, v)``, ``log_size``.
+POSE_CHANNELS = slice(0, NUM_INPUT_JOINTS * 3)
+CONFIDENCE_CHANNELS = slice(2, NUM_INPUT_JOINTS * 3, 3)
+CENTRE_CHANNELS = slice(NUM_INPUT_JOINTS * 3, NUM_INPUT_JOINTS * 3 + 2)
+LOG_SIZE_CHANNEL = NUM_INPUT_JOINTS * 3 + 2
 #: A view's frame with fewer detected input joints than this counts as empty.
 MIN_FRAME_JOINTS = 3
 _HIPS = (H36M_NAMES.index("left_hip"), H36M_NAMES.index("right_hip"))

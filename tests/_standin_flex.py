@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import torch
 
+from flex2anim.normalize import LOG_SIZE_CHANNEL, POSE_CHANNELS
 from flex2anim.skeleton import DEFAULT_BONE_LENGTHS, NUM_JOINTS
 
 #: The stand-in's pretend body size over depth: depth = BODY_SPREAD / exp(log_size) (z / f').
@@ -36,7 +37,7 @@ class StandInFlex(torch.nn.Module):
         self.calls.append(tuple(inputs.shape))
         batch, views, frames, _ = inputs.shape
         mask = view_mask[:, :, None].to(inputs.dtype)
-        signal = (inputs[..., :57].mean(-1) * mask).sum(1) / mask.sum(1).clamp_min(1.0)
+        signal = (inputs[..., POSE_CHANNELS].mean(-1) * mask).sum(1) / mask.sum(1).clamp_min(1.0)
         width = 2 * self.receptive_field + 1
         smoothed = torch.nn.functional.avg_pool1d(signal[:, None], width, stride=1, padding=self.receptive_field,
                                                   count_include_pad=True)[:, 0]
@@ -47,7 +48,7 @@ class StandInFlex(torch.nn.Module):
         return StandInOutput(
             local_rotations=eye.expand(batch, frames, NUM_JOINTS, 3, 3),
             root_rotations=flip.expand(batch, views, frames, 3, 3),
-            root_depth=BODY_SPREAD / torch.exp(inputs[..., -1]),
+            root_depth=BODY_SPREAD / torch.exp(inputs[..., LOG_SIZE_CHANNEL]),
             bone_lengths=lengths * (1.0 + 0.1 * torch.tanh(signal.mean(-1, keepdim=True))),
             contacts=contacts,
         )

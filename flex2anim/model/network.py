@@ -15,15 +15,9 @@ from flex2anim.kinematics import end_site_positions, forward_kinematics
 from flex2anim.model.config import ModelConfig
 from flex2anim.model.encoders import RootEncoder, RotationEncoder, SkeletonEncoder
 from flex2anim.model.fusion import FusionLayer, frame_view_mask, masked_view_mean
-from flex2anim.normalize import DEFAULT_FOCAL, INPUT_CHANNELS
+from flex2anim.normalize import CENTRE_CHANNELS, CONFIDENCE_CHANNELS, DEFAULT_FOCAL, INPUT_CHANNELS, LOG_SIZE_CHANNEL
 from flex2anim.rotations import sixd_to_matrix
 from flex2anim.skeleton import END_SITE_PARENTS, NUM_JOINTS, PARENTS, bone_lengths_to_offsets
-
-#: Index of the image-unit 2D root centre ``(u, v)`` and of ``log_size`` in the input channels.
-CENTRE_CHANNELS = slice(INPUT_CHANNELS - 3, INPUT_CHANNELS - 1)
-LOG_SIZE_CHANNEL = INPUT_CHANNELS - 1
-#: The confidence channels of the input joints.
-CONFIDENCE_CHANNELS = slice(2, INPUT_CHANNELS - 3, 3)
 
 
 def rotations_to_points(
