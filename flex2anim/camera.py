@@ -40,13 +40,22 @@ DEFAULT_FOCAL = 1.0
 Array = TypeVar("Array", np.ndarray, "torch.Tensor")
 
 
-def _einsum(subscripts: str, *operands: Any) -> Any:
-    """``einsum`` of numpy or torch, by the operands' kind (numpy's: the same bits as the code it replaced)."""
-    if any(is_tensor(x) for x in operands):
-        import torch
+# numpy arrays are rotated with numpy.einsum, tensors with matmul: each gives the same bits as the
+# code this module replaced (numpy: data synthesis, evaluation, glTF cameras; torch: refinement).
 
-        return torch.einsum(subscripts, *operands)
-    return np.einsum(subscripts, *operands)
+
+def _rotate_points(rotations: Any, points: Any, inverse: bool = False) -> Any:
+    """``R p`` (``R^T p`` when ``inverse``) for ``(..., 3, 3)`` rotations and ``(..., P, 3)`` points."""
+    if is_tensor(points) or is_tensor(rotations):
+        return points @ (rotations if inverse else rotations.swapaxes(-1, -2))
+    return np.einsum("...ji,...pj->...pi" if inverse else "...ij,...pj->...pi", rotations, points)
+
+
+def _rotate(rotations: Any, vectors: Any) -> Any:
+    """``R v`` for ``(..., 3, 3)`` rotations and ``(..., 3)`` vectors."""
+    if is_tensor(vectors) or is_tensor(rotations):
+        return (rotations @ vectors[..., None])[..., 0]
+    return np.einsum("...ij,...j->...i", rotations, vectors)
 
 
 def world_to_camera(points: Array, world_from_camera: Array, centres: Array) -> Array:
@@ -60,12 +69,12 @@ def world_to_camera(points: Array, world_from_camera: Array, centres: Array) -> 
     Returns:
         ``(..., P, 3)`` camera-frame points (x right, y down, z forward); the leading axes broadcast.
     """
-    return _einsum("...ji,...pj->...pi", world_from_camera, points - centres[..., None, :])
+    return _rotate_points(world_from_camera, points - centres[..., None, :], inverse=True)
 
 
 def camera_to_world(points: Array, world_from_camera: Array, centres: Array) -> Array:
     """Inverse of :func:`world_to_camera`: ``R x + C`` for ``(..., P, 3)`` camera-frame points."""
-    return _einsum("...ij,...pj->...pi", world_from_camera, points) + centres[..., None, :]
+    return _rotate_points(world_from_camera, points) + centres[..., None, :]
 
 
 def project(points: Array, focal: Array | float) -> Array:
@@ -126,7 +135,7 @@ def root_tracks_to_cameras(
         ``(world-from-camera rotations (..., 3, 3), centres (..., 3))``.
     """
     world_from_camera = world_root_rotations @ camera_root_rotations.swapaxes(-1, -2)
-    centres = world_root_positions - _einsum("...ij,...j->...i", world_from_camera, camera_root_positions)
+    centres = world_root_positions - _rotate(world_from_camera, camera_root_positions)
     return world_from_camera, centres
 
 
@@ -140,5 +149,5 @@ def cameras_to_root_tracks(
     """
     camera_from_world = world_from_camera.swapaxes(-1, -2)
     rotations = camera_from_world @ world_root_rotations
-    positions = _einsum("...ij,...j->...i", camera_from_world, world_root_positions - centres)
+    positions = _rotate(camera_from_world, world_root_positions - centres)
     return rotations, positions
