@@ -15,7 +15,7 @@ import numpy as np
 
 from flex2anim.errors import InputError
 from flex2anim.keypoints.clip import MAX_IMAGE_SIDE, KeypointClip, View, check_onscreen, clean_keypoints, validate_clip
-from flex2anim.keypoints.layouts import LAYOUT_BY_COUNT, LAYOUTS, is_prefix_layout
+from flex2anim.keypoints.layouts import LAYOUT_BY_COUNT, LAYOUTS, guess_body25_variant, is_prefix_layout
 
 DEFAULT_FPS = 30.0
 #: Longest clip in frames, and how far the views' frame numbers may spread beyond their frame
@@ -174,8 +174,6 @@ def _resolve_layout(raws: Sequence[RawView], layout: str | None) -> tuple[str, l
         if own is None and count in LAYOUT_BY_COUNT and (layout is None or count != len(LAYOUTS[layout])):
             own = LAYOUT_BY_COUNT[count]
             if count == 25:
-                from flex2anim.keypoints.openpose import guess_body25_variant
-
                 own = guess_body25_variant(np.concatenate([r.keypoints for r in raws if r.keypoints.shape[1] == 25]))
         if layout is not None and own is not None and own != layout:
             if not is_prefix_layout(layout, own):

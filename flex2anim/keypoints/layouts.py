@@ -21,6 +21,8 @@ Sources of the orders (checked against the projects' documentation):
 
 from __future__ import annotations
 
+import numpy as np
+
 from flex2anim.skeleton import H36M_NAMES
 
 _COCO17: tuple[str, ...] = (
@@ -65,7 +67,7 @@ LAYOUTS: dict[str, tuple[str, ...]] = {
 }
 
 #: Keypoint count -> the layout assumed for it when none is given (25 is ambiguous: see
-#: :func:`flex2anim.keypoints.openpose.guess_body25_variant`).
+#: :func:`guess_body25_variant`).
 LAYOUT_BY_COUNT: dict[int, str] = {17: "coco17", 18: "coco18", 25: "body25b", 26: "halpe26", 33: "mediapipe33", 133: "wholebody133"}
 
 
@@ -82,3 +84,24 @@ def is_prefix_layout(layout: str, of: str) -> bool:
     ``wholebody133``, ``body25b`` or ``halpe26``), so that ``of`` data can be read as ``layout``."""
     names, longer = layout_names(layout), layout_names(of)
     return len(names) < len(longer) and longer[: len(names)] == names
+
+
+def guess_body25_variant(keypoints: np.ndarray) -> str:
+    """``body25`` or ``body25b`` for ``(T, 25, 3)`` keypoints, from where the neck lies.
+
+    In ``body25`` keypoint 1 (neck) lies midway between 2 and 5 (the shoulders); in ``body25b``
+    keypoint 17 (neck) lies midway between 5 and 6. The variant whose neck is closer to its
+    shoulders' midpoint (median over frames, relative to the shoulder distance) wins;
+    ``body25b`` when nothing tells.
+    """
+
+    def residual(neck: int, left: int, right: int) -> float:
+        pts = keypoints[:, [neck, left, right]]
+        ok = np.all(pts[..., 2] > 0, axis=1)
+        if not np.any(ok):
+            return np.inf
+        mid = (pts[ok, 1, :2] + pts[ok, 2, :2]) / 2
+        span = np.linalg.norm(pts[ok, 1, :2] - pts[ok, 2, :2], axis=1)
+        return float(np.median(np.linalg.norm(pts[ok, 0, :2] - mid, axis=1) / np.maximum(span, 1e-6)))
+
+    return "body25" if residual(1, 5, 2) < residual(17, 5, 6) else "body25b"

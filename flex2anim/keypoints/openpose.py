@@ -140,27 +140,6 @@ def _read_people(path: Path) -> list[np.ndarray]:
     return people
 
 
-def guess_body25_variant(keypoints: np.ndarray) -> str:
-    """``body25`` or ``body25b`` for ``(T, 25, 3)`` keypoints, from where the neck lies.
-
-    In ``body25`` keypoint 1 (neck) lies midway between 2 and 5 (the shoulders); in ``body25b``
-    keypoint 17 (neck) lies midway between 5 and 6. The variant whose neck is closer to its
-    shoulders' midpoint (median over frames, relative to the shoulder distance) wins;
-    ``body25b`` when nothing tells.
-    """
-
-    def residual(neck: int, left: int, right: int) -> float:
-        pts = keypoints[:, [neck, left, right]]
-        ok = np.all(pts[..., 2] > 0, axis=1)
-        if not np.any(ok):
-            return np.inf
-        mid = (pts[ok, 1, :2] + pts[ok, 2, :2]) / 2
-        span = np.linalg.norm(pts[ok, 1, :2] - pts[ok, 2, :2], axis=1)
-        return float(np.median(np.linalg.norm(pts[ok, 0, :2] - mid, axis=1) / np.maximum(span, 1e-6)))
-
-    return "body25" if residual(1, 5, 2) < residual(17, 5, 6) else "body25b"
-
-
 def _ancestors(folder: Path) -> list[Path]:
     folder = folder.resolve()
     return [folder, *folder.parents][: SEARCH_LEVELS + 1]
