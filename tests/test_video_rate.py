@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import os
 import struct
 from pathlib import Path
 
@@ -11,8 +10,6 @@ import pytest
 
 from flex2anim.keypoints.video_rate import video_frame_rate
 
-REPO = Path(__file__).resolve().parents[1]
-VIDEOS = Path(os.environ.get("FLEX2ANIM_SHARED", REPO.parent / "shared")) / "data" / "pose2sim_demo"
 
 
 def _box(kind: bytes, payload: bytes, large: bool = False) -> bytes:
@@ -51,7 +48,6 @@ def test_not_a_video_gives_none(tmp_path: Path) -> None:
     assert video_frame_rate(tmp_path / "missing.mp4") is None
 
 
-@pytest.mark.skipif(not VIDEOS.is_dir(), reason="Pose2Sim demo not found (set FLEX2ANIM_SHARED)")
-def test_pose2sim_demo_videos_are_60_fps() -> None:
-    videos = sorted(VIDEOS.rglob("*.mp4"))
+def test_pose2sim_demo_videos_are_60_fps(shared_data) -> None:
+    videos = sorted(shared_data("pose2sim_demo").rglob("*.mp4"))
     assert videos and {video_frame_rate(path) for path in videos} == {60.0}

@@ -67,7 +67,7 @@ def frame_numbers(
     if all(number is None for _, number in parts):
         return list(range(len(names))), np.arange(len(names))
     groups: dict[str, list[int]] = {}
-    for index, (pattern, number) in enumerate(parts):
+    for index, (pattern, _number) in enumerate(parts):
         groups.setdefault(pattern, []).append(index)
     kept = _choose_sequence(groups, parts, names, path, sequence, what)
     numbers = np.array([parts[i][1] if parts[i][1] is not None else -1 for i in kept], dtype=np.int64)
