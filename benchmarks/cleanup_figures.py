@@ -132,7 +132,7 @@ def main() -> None:
     if source == "model":
         import torch
 
-        from flex2anim.inference import load_flex_model
+        from flex2anim.model.checkpoint import load_flex_model
 
         model = load_flex_model(args.model, torch.device("cpu"))
     rng = np.random.default_rng(args.seed)

@@ -40,7 +40,8 @@ _LONG_CHILD = r"""
 import json, resource, sys, time
 import numpy as np, torch
 from exporters import write_motion
-from flex2anim.inference import RunOptions, load_flex_model, reconstruct_joints
+from flex2anim.inference import RunOptions, reconstruct_joints
+from flex2anim.model.checkpoint import load_flex_model
 from flex2anim.refine import RefineOptions
 start = time.perf_counter()
 data = np.load(sys.argv[1])
@@ -115,7 +116,8 @@ def _time_process(command: list[str], repeats: int) -> tuple[list[float], list[f
 def _forward_fps(model_path: str, frames: int, views: int, device: str) -> float:
     import torch
 
-    from flex2anim.inference import load_flex_model, resolve_device
+    from flex2anim.inference import resolve_device
+    from flex2anim.model.checkpoint import load_flex_model
 
     torch_device = resolve_device(device)
     model = load_flex_model(model_path, torch_device)

@@ -491,7 +491,7 @@ def write_bvh(
         units: ``"m"`` or ``"cm"`` for the file's lengths.
         euler_order: intrinsic rotation order of every joint (three distinct axes).
 
-    A per-camera file is the same call on ``flex2anim.world.camera_view_motion(motion, view)``.
+    A per-camera file is the same call on ``flex2anim.motion.camera_view_motion(motion, view)``.
     """
     if units not in ("m", "cm"):
         raise ValueError(f"units must be 'm' or 'cm', got {units!r}")

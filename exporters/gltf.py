@@ -17,7 +17,7 @@ File layout
   after it, in which the root is that camera's view of it expressed in a Y-up frame: the OpenCV
   camera frame (x right, y down, z forward) rotated by pi about X, i.e. ``x right, y up, z towards
   the viewer`` (``R = diag(1, -1, -1) @ R_root_cam``, ``p = diag(1, -1, -1) @ p_root_cam``, as
-  :func:`flex2anim.world.camera_view_motion`).  The camera sits at the origin of that frame looking
+  :func:`flex2anim.motion.camera_view_motion`).  The camera sits at the origin of that frame looking
   down -Z, as glTF cameras do.  Other joints are as in "world".
 * Camera nodes (one per view, named after it, perspective) are posed by the camera poses implied
   by the per-view roots (:func:`flex2anim.motion.camera_poses`).  A glTF camera looks down its
@@ -41,9 +41,8 @@ from flex2anim.atomic import atomic_write
 from flex2anim.camera import CAMERA_TO_Y_UP, DEFAULT_FOCAL
 from flex2anim.errors import InputError
 from flex2anim.kinematics import rest_positions
-from flex2anim.motion import Motion, camera_poses as implied_camera_poses
+from flex2anim.motion import Motion, camera_view_motion, camera_poses as implied_camera_poses
 from flex2anim.rotations import matrix_to_quat, quat_make_continuous
-from flex2anim.world import camera_view_motion
 
 _ZNEAR = 0.01
 _MOVE_TOLERANCE = 1e-5

@@ -1,4 +1,4 @@
-"""Clean-up of a reconstructed motion: contact labels, foot skate, floor plane, rotation smoothing.
+"""Clean-up of a reconstructed motion: contact labels, foot skate, lifting out of the floor, rotation smoothing.
 
 Still no IK: joint rotations are never changed to meet a constraint.  Foot skate is removed by
 correcting the *root translation* only (every point of the body moves by the same offset), and the
@@ -13,19 +13,14 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d, maximum_filter1d
+from scipy.ndimage import gaussian_filter1d
 
-from flex2anim.kinematics import skeleton_points
+from flex2anim.floor import floor_lift, sole_heights
+from flex2anim.kinematics import skeleton_points_chunked
 from flex2anim.motion import Motion
 from flex2anim.rotations import quat_make_continuous, quat_to_matrix
-from flex2anim.skeleton import ANKLE_JOINTS, FOOT_JOINTS, Skeleton
+from flex2anim.skeleton import FOOT_JOINTS
 
-#: World up direction.
-UP = np.array([0.0, 1.0, 0.0])
-#: Frames per forward-kinematics pass on long clips (bounds memory).
-CHUNK_FRAMES = 8192
-#: End sites at the tips of the toes (left, right).
-TOE_END_NAMES = ("LeftToeEnd", "RightToeEnd")
 
 
 @dataclass(frozen=True)
@@ -62,56 +57,6 @@ class CleanupOptions:
             raise ValueError("thresholds must satisfy 0 <= off_threshold <= on_threshold <= 1")
         if self.smooth_rotations < 0 or self.min_contact_frames < 1 or self.min_gap_frames < 0 or self.blend_frames < 0:
             raise ValueError("smoothing sigma, minimum durations and blend frames must not be negative")
-
-
-@dataclass(frozen=True)
-class FloorPlane:
-    """A plane ``normal . x = height`` (``normal`` unit, pointing up, out of the floor).
-
-    Attributes:
-        normal: ``(3,)`` unit normal in the frame of the fitted points.
-        height: signed distance of the plane from the origin along ``normal``, metres.
-        inliers: number of points that supported the fit.
-        constrained_axes: how many directions of the normal the points fixed: 2 for a real
-            plane, 1 when the points lie along a line (the normal is the hint made perpendicular
-            to it), 0 when they were all in one spot (the normal is the hint).
-    """
-
-    normal: np.ndarray
-    height: float
-    inliers: int
-    constrained_axes: int
-
-
-def skeleton_points_chunked(
-    skeleton: Skeleton,
-    local_rotations: np.ndarray,
-    root_positions: np.ndarray,
-    root_rotations: np.ndarray | None = None,
-    chunk_frames: int = CHUNK_FRAMES,
-) -> np.ndarray:
-    """:func:`flex2anim.kinematics.skeleton_points` over time in chunks, so long clips stay small.
-
-    Args:
-        skeleton: the skeleton.
-        local_rotations: ``(T, J, 3, 3)`` matrices or ``(T, J, 4)`` XYZW quaternions (joint 0 = root).
-        root_positions: ``(T, 3)`` metres.
-        root_rotations: ``(T, 3, 3)`` root rotations to use instead of joint 0's, or ``None``.
-
-    Returns:
-        ``(T, J + E, 3)`` float64 positions of the joints then the end sites.
-    """
-    frames = local_rotations.shape[0]
-    out = np.empty((frames, skeleton.num_joints + len(skeleton.end_site_names), 3))
-    for start in range(0, frames, chunk_frames):
-        part = slice(start, start + chunk_frames)
-        rotations = np.array(local_rotations[part], dtype=np.float64)
-        if rotations.shape[-1] == 4:
-            rotations = quat_to_matrix(rotations)
-        if root_rotations is not None:
-            rotations[:, 0] = root_rotations[part]
-        out[part] = skeleton_points(skeleton, rotations, np.asarray(root_positions[part], dtype=np.float64))
-    return out
 
 
 def motion_points(motion: Motion) -> np.ndarray:
@@ -211,24 +156,6 @@ def contact_weights(labels: np.ndarray, blend_frames: int) -> np.ndarray:
     return weights
 
 
-def sole_heights(points: np.ndarray, skeleton: Skeleton, up: np.ndarray = UP) -> np.ndarray:
-    """``(T, 2)`` height along ``up`` of the lowest point of each foot's sole (left, right).
-
-    The sole is the toe base, the toe end and a virtual heel below the ankle (at the toe base's
-    rest height, the T-pose's foot-flat level).
-
-    Args:
-        points: ``(T, J + E, 3)`` joints then end sites (:meth:`Motion.world_points` order), metres.
-        skeleton: the canonical-topology skeleton of ``points``.
-        up: ``(3,)`` unit up direction.
-    """
-    heel_drop = -skeleton.offsets[list(FOOT_JOINTS), 1]
-    heights = points @ np.asarray(up, dtype=np.float64)
-    toe_ends = [skeleton.num_joints + skeleton.end_site_names.index(name) for name in TOE_END_NAMES]
-    heel = heights[:, list(ANKLE_JOINTS)] - heel_drop
-    return np.minimum(np.minimum(heel, heights[:, list(FOOT_JOINTS)]), heights[:, toe_ends])
-
-
 def foot_lock_offsets(
     foot_positions: np.ndarray,
     labels: np.ndarray,
@@ -274,62 +201,6 @@ def foot_lock_offsets(
     return offsets
 
 
-def fit_floor_plane(
-    points: np.ndarray,
-    up_hint: np.ndarray,
-    min_extent: float = 0.15,
-    iterations: int = 4,
-    max_tilt_degrees: float = 15.0,
-) -> FloorPlane | None:
-    """Robust plane fit to foot positions on the floor (iteratively re-weighted least squares).
-
-    Outliers beyond ``max(3 * 1.4826 * MAD, 1 cm)`` of the residuals are dropped and the plane
-    refitted.  Only the directions in which the points spread by more than ``min_extent``
-    (standard deviation, metres) constrain the normal; the others come from ``up_hint``.  A normal
-    more than ``max_tilt_degrees`` away from the hint is not believed (the spread then comes from
-    noise, e.g. depth jitter along the camera's rays) and the hint is used instead.
-
-    Args:
-        points: ``(N, 3)`` positions, metres.
-        up_hint: ``(3,)`` rough up direction, orients the normal and fills unconstrained directions.
-
-    Returns:
-        the plane, or ``None`` when there are fewer than 3 finite points.
-    """
-    points = np.asarray(points, dtype=np.float64)
-    points = points[np.all(np.isfinite(points), axis=1)]
-    hint = np.asarray(up_hint, dtype=np.float64)
-    hint = hint / np.linalg.norm(hint)
-    if len(points) < 3:
-        return None
-    inliers = np.ones(len(points), dtype=bool)
-    for _ in range(iterations):
-        centre = points[inliers].mean(axis=0)
-        _, singular, axes = np.linalg.svd(points[inliers] - centre, full_matrices=False)
-        spread = singular / np.sqrt(max(inliers.sum(), 1))
-        constrained = int(np.sum(spread[:2] > min_extent))
-        if constrained == 2:
-            normal = axes[2]
-        elif constrained == 1:
-            normal = hint - axes[0] * (axes[0] @ hint)
-        else:
-            normal = hint
-        normal = normal / np.linalg.norm(normal)
-        residual = (points - centre) @ normal
-        median = np.median(residual[inliers])
-        mad = np.median(np.abs(residual[inliers] - median))
-        keep = np.abs(residual - median) <= max(3.0 * 1.4826 * mad, 0.01)
-        if keep.sum() < 3 or np.array_equal(keep, inliers):
-            break
-        inliers = keep
-    if normal @ hint < 0:
-        normal = -normal
-    if normal @ hint < np.cos(np.radians(max_tilt_degrees)):
-        normal, constrained = hint, 0
-    height = float(np.median(points[inliers] @ normal))
-    return FloorPlane(normal=normal, height=height, inliers=int(inliers.sum()), constrained_axes=constrained)
-
-
 def smooth_quaternions(quaternions: np.ndarray, sigma: float) -> np.ndarray:
     """Gaussian smoothing along time (axis 0) of ``(T, ..., 4)`` XYZW quaternions.
 
@@ -370,18 +241,6 @@ def remove_foot_skate(motion: Motion, labels: np.ndarray, options: CleanupOption
         foot_heights=sole_heights(points, motion.skeleton),
     )
     return translate_root(motion, offsets)
-
-
-def floor_lift(lowest: np.ndarray, frames: int = 3) -> np.ndarray:
-    """``(T,)`` smooth upward root offsets that bring ``(T,)`` lowest-point heights to ``y >= 0``.
-
-    The needed lift ``max(0, -lowest)`` is spread by a running maximum over ``2 * frames + 1``
-    frames and then a Gaussian (sigma ``frames / 2``), so it fades in and out instead of jumping.
-    """
-    need = np.maximum(-np.asarray(lowest, dtype=np.float64), 0.0)
-    if frames <= 0 or not np.any(need > 0):
-        return need
-    return gaussian_filter1d(maximum_filter1d(need, size=2 * frames + 1, mode="nearest"), frames / 2.0, mode="nearest")
 
 
 def lift_above_floor(motion: Motion, frames: int = 3) -> Motion:

@@ -15,7 +15,6 @@ focal length in image units); with the 2D pelvis ``(u, v)`` in image units the r
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
@@ -23,16 +22,10 @@ import torch
 from scipy.ndimage import median_filter
 from scipy.spatial.transform import Rotation, Slerp
 
-from flex2anim.cleanup import (
-    CleanupOptions,
-    contact_labels,
-    lift_above_floor,
-    remove_foot_skate,
-    skeleton_points_chunked,
-    smooth_motion_rotations,
-    sole_heights,
-)
+from flex2anim.cleanup import CleanupOptions, contact_labels, lift_above_floor, remove_foot_skate, smooth_motion_rotations
 from flex2anim.errors import InputError
+from flex2anim.floor import sole_heights
+from flex2anim.kinematics import skeleton_points_chunked
 from flex2anim.motion import CameraTracks, Motion
 from flex2anim.normalize import CENTRE_CHANNELS, DEFAULT_FOCAL, model_inputs, pixels_to_image_units
 from flex2anim.refine import NetworkAnswer, Refinement, RefineOptions, refine
@@ -138,15 +131,6 @@ def resolve_device(device: str) -> torch.device:
             raise InputError("--device cuda asked for, but no CUDA device is available")
         return torch.device(device)
     raise InputError(f"unknown device {device!r} (use auto, cpu or cuda)")
-
-
-def load_flex_model(path: str | Path | None, device: torch.device) -> torch.nn.Module:
-    """The trained network in eval mode on ``device``; ``path=None`` = the shipped default model."""
-    from flex2anim.model import load_model
-
-    if path is not None and not Path(path).is_file():
-        raise InputError("model file not found", path)
-    return load_model(None if path is None else str(path), device=str(device)).eval()
 
 
 def _chunks(frames: int, chunk: int, context: int) -> list[tuple[int, int, int, int]]:

@@ -14,10 +14,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from flex2anim.arrays import is_tensor
+from flex2anim.rotations import quat_to_matrix
 from flex2anim.skeleton import Skeleton
 
 if TYPE_CHECKING:
     import torch
+
+#: Frames per forward-kinematics pass of :func:`skeleton_points_chunked` on long clips (bounds memory).
+CHUNK_FRAMES = 8192
 
 
 @lru_cache(maxsize=16)
@@ -169,3 +173,34 @@ def rest_height(skeleton: Skeleton) -> float:
     """Height in metres of the T-pose, from the lowest to the highest point."""
     y = rest_positions(skeleton)[:, 1]
     return float(y.max() - y.min())
+
+
+def skeleton_points_chunked(
+    skeleton: Skeleton,
+    local_rotations: np.ndarray,
+    root_positions: np.ndarray,
+    root_rotations: np.ndarray | None = None,
+    chunk_frames: int = CHUNK_FRAMES,
+) -> np.ndarray:
+    """:func:`skeleton_points` over time in chunks, so long clips stay small.
+
+    Args:
+        skeleton: the skeleton.
+        local_rotations: ``(T, J, 3, 3)`` matrices or ``(T, J, 4)`` XYZW quaternions (joint 0 = root).
+        root_positions: ``(T, 3)`` metres.
+        root_rotations: ``(T, 3, 3)`` root rotations to use instead of joint 0's, or ``None``.
+
+    Returns:
+        ``(T, J + E, 3)`` float64 positions of the joints then the end sites.
+    """
+    frames = local_rotations.shape[0]
+    out = np.empty((frames, skeleton.num_joints + len(skeleton.end_site_names), 3))
+    for start in range(0, frames, chunk_frames):
+        part = slice(start, start + chunk_frames)
+        rotations = np.array(local_rotations[part], dtype=np.float64)
+        if rotations.shape[-1] == 4:
+            rotations = quat_to_matrix(rotations)
+        if root_rotations is not None:
+            rotations[:, 0] = root_rotations[part]
+        out[part] = skeleton_points(skeleton, rotations, np.asarray(root_positions[part], dtype=np.float64))
+    return out

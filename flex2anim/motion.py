@@ -7,13 +7,13 @@ floor at ``y = 0``; camera frames are OpenCV-like (x right, y down, z forward).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from flex2anim.camera import root_tracks_to_cameras
+from flex2anim.camera import CAMERA_TO_Y_UP, root_tracks_to_cameras
 from flex2anim.kinematics import skeleton_points
-from flex2anim.rotations import quat_to_matrix
+from flex2anim.rotations import matrix_to_quat, quat_to_matrix
 from flex2anim.skeleton import Skeleton
 
 
@@ -126,3 +126,21 @@ def camera_frame_points(motion: Motion) -> np.ndarray:
     cam_from_world = quat_to_matrix(motion.cameras.root_rotations) @ np.swapaxes(motion.local_matrices()[None, :, 0], -1, -2)
     relative = motion.world_points() - motion.root_positions[:, None]
     return np.einsum("ktij,tpj->ktpi", cam_from_world, relative)
+
+
+def camera_view_motion(motion: Motion, view: int) -> Motion:
+    """The motion as seen from camera ``view``, in that camera's Y-up frame.
+
+    The root track is replaced by the camera's: camera coordinates (x right, y down, z forward)
+    rotated by pi about x (:data:`CAMERA_TO_Y_UP`), so +Y is the camera's up, +X its right and the
+    camera looks along -Z from the origin.  Joint rotations, skeleton and contacts are unchanged.
+    """
+    if motion.cameras is None:
+        raise ValueError("the motion has no per-camera root tracks")
+    if not 0 <= view < len(motion.cameras.names):
+        raise ValueError(f"view {view} out of range for {len(motion.cameras.names)} cameras")
+    root = CAMERA_TO_Y_UP @ quat_to_matrix(motion.cameras.root_rotations[view])
+    rotations = motion.rotations.copy()
+    rotations[:, 0] = matrix_to_quat(root)
+    positions = motion.cameras.root_positions[view] @ CAMERA_TO_Y_UP.T
+    return replace(motion, rotations=rotations, root_positions=positions, cameras=None)

@@ -1,4 +1,4 @@
-"""World-frame alignment of a reconstruction, and per-camera views of a motion.
+"""World-frame alignment of a reconstruction.
 
 The network predicts the root in each camera's frame (x right, y down, z forward, metres).  The
 world frame is built from one *reference view*: the character's trajectory in that camera, turned
@@ -13,11 +13,12 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from flex2anim.camera import CAMERA_TO_Y_UP, CAMERA_UP
-from flex2anim.cleanup import UP, FloorPlane, fit_floor_plane, skeleton_points_chunked, sole_heights
+from flex2anim.camera import CAMERA_UP, WORLD_UP
+from flex2anim.floor import FloorPlane, fit_floor_plane, sole_heights
+from flex2anim.kinematics import skeleton_points_chunked
 from flex2anim.errors import InputError
 from flex2anim.motion import Motion
-from flex2anim.rotations import matrix_to_quat, quat_to_matrix, rotation_between
+from flex2anim.rotations import matrix_to_quat, rotation_between
 from flex2anim.skeleton import FOOT_JOINTS, JOINT_NAMES, Skeleton
 
 _MIN_FLOOR_POINTS = 10
@@ -112,12 +113,12 @@ def fit_world_alignment(
             such points, or in the directions they do not span, up is :func:`body_up`);
             ``False``: up is the camera's ``-y``.
         points: the ``(T, J + E, 3)`` camera-frame points these arguments give, when already
-            computed (:func:`flex2anim.cleanup.skeleton_points_chunked`).
+            computed (:func:`flex2anim.kinematics.skeleton_points_chunked`).
 
     Returns:
         the alignment; the floor is at ``y = 0`` (the median sole height during contacts on the
         fitted plane's normal, or else the 2nd percentile of the per-frame lowest sole point; see
-        :func:`flex2anim.cleanup.sole_heights`), the root at ``x = z = 0`` at frame 0, facing +Z.
+        :func:`flex2anim.floor.sole_heights`), the root at ``x = z = 0`` at frame 0, facing +Z.
     """
     if points is None:
         points = skeleton_points_chunked(skeleton, local_rotations, root_positions, root_rotations=root_rotations)
@@ -131,7 +132,7 @@ def fit_world_alignment(
         up, up_from = (hint, "body") if floor is None else (floor.normal, ("floor", "floor and body", "body")[2 - floor.constrained_axes])
     else:
         up, up_from = CAMERA_UP, "camera"
-    level = rotation_between(up, UP)
+    level = rotation_between(up, WORLD_UP)
     forward = level @ np.asarray(root_rotations[0], dtype=np.float64) @ np.array([0.0, 0.0, 1.0])
     rotation = _yaw_to_face_z(forward) @ level
     soles = sole_heights(points, skeleton, up)
@@ -157,21 +158,3 @@ def remove_horizontal_root_motion(motion: Motion) -> Motion:
     positions = motion.root_positions.copy()
     positions[:, [0, 2]] = 0.0
     return replace(motion, root_positions=positions)
-
-
-def camera_view_motion(motion: Motion, view: int) -> Motion:
-    """The motion as seen from camera ``view``, in that camera's Y-up frame.
-
-    The root track is replaced by the camera's: camera coordinates (x right, y down, z forward)
-    rotated by pi about x (:data:`CAMERA_TO_Y_UP`), so +Y is the camera's up, +X its right and the
-    camera looks along -Z from the origin.  Joint rotations, skeleton and contacts are unchanged.
-    """
-    if motion.cameras is None:
-        raise ValueError("the motion has no per-camera root tracks")
-    if not 0 <= view < len(motion.cameras.names):
-        raise ValueError(f"view {view} out of range for {len(motion.cameras.names)} cameras")
-    root = CAMERA_TO_Y_UP @ quat_to_matrix(motion.cameras.root_rotations[view])
-    rotations = motion.rotations.copy()
-    rotations[:, 0] = matrix_to_quat(root)
-    positions = motion.cameras.root_positions[view] @ CAMERA_TO_Y_UP.T
-    return replace(motion, rotations=rotations, root_positions=positions, cameras=None)

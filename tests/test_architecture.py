@@ -16,3 +16,22 @@ def test_no_import_cycles() -> None:
         if graph.find_shortest_chain(importer=imported, imported=module)
     )
     assert cycles == []
+
+
+def test_every_module_is_in_a_layer() -> None:
+    """A new top-level module must be placed in a layer of the contract (else it is unchecked)."""
+    import sys
+    from pathlib import Path
+
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # pragma: no cover
+        import tomli as tomllib
+
+    repo = Path(__file__).resolve().parents[1]
+    contract = tomllib.loads((repo / "pyproject.toml").read_text())["tool"]["importlinter"]["contracts"][0]
+    placed = {name.strip() for layer in contract["layers"] for name in layer.split(":")}
+    package = repo / "flex2anim"
+    modules = {f"flex2anim.{p.stem}" for p in package.glob("*.py") if p.stem != "__init__"}
+    modules |= {f"flex2anim.{p.parent.name}" for p in package.glob("*/__init__.py")}
+    assert sorted(modules - placed) == []

@@ -12,15 +12,13 @@ from flex2anim.cleanup import (
     CleanupOptions,
     contact_labels,
     enforce_durations,
-    fit_floor_plane,
-    floor_lift,
     foot_lock_offsets,
     hysteresis,
     lift_above_floor,
     remove_foot_skate,
     smooth_quaternions,
-    sole_heights,
 )
+from flex2anim.floor import fit_floor_plane, floor_lift, sole_heights
 from flex2anim.motion import CameraTracks, Motion, camera_poses
 from flex2anim.skeleton import FOOT_JOINTS
 

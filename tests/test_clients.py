@@ -37,6 +37,7 @@ import numpy as np
 import pytest
 from _synthetic_motion import walking_motion
 
+from flex2anim.kinematics import rest_height
 from flex2anim.motion import Motion, camera_poses
 from flex2anim.skeleton import JOINT_NAMES, POINT_NAMES
 
@@ -211,11 +212,11 @@ def synthetic_motion() -> Motion:
 def synthetic_bvh(synthetic_motion: Motion, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Clip]:
     """Every kind of BVH: metres, centimetres, and one per camera (as ``flex2anim run --per-camera``)."""
     from exporters.bvh import write_bvh
-    from flex2anim.world import camera_view_motion
+    from flex2anim.motion import camera_view_motion
 
     folder = tmp_path_factory.mktemp("synthetic_bvh")
     motion = synthetic_motion
-    points, cameras, height = motion.world_points(), motion_cameras(motion), motion.skeleton.rest_height()
+    points, cameras, height = motion.world_points(), motion_cameras(motion), rest_height(motion.skeleton)
     clips: dict[str, Clip] = {}
     for units, scale in (("m", 1.0), ("cm", 0.01)):
         path = folder / f"walk_{units}.bvh"
@@ -236,7 +237,7 @@ def synthetic_gltf(synthetic_motion: Motion, tmp_path_factory: pytest.TempPathFa
     folder = tmp_path_factory.mktemp("synthetic_gltf")
     motion = synthetic_motion
     still = replace(motion, cameras=None)
-    points, height = motion.world_points(), motion.skeleton.rest_height()
+    points, height = motion.world_points(), rest_height(motion.skeleton)
     clips: dict[str, Clip] = {}
     for name, source, per_camera in (("walk.glb", motion, False), ("walk_per_camera.glb", motion, True),
                                      ("walk_per_camera.gltf", motion, True), ("walk_no_cameras.glb", still, False),
@@ -272,7 +273,7 @@ def example_clips(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Clip]:
     motion = read_motion_npz(folder / "example.npz").motion
     assert motion.cameras is not None, "the example's motion has no camera tracks"
     points, cameras, views = motion.world_points(), motion_cameras(motion), motion_views(motion)
-    height = motion.skeleton.rest_height()
+    height = rest_height(motion.skeleton)
     clips = {name: Clip(folder / name, points, motion.fps, height, 1.0, cameras=cameras)
              for name in ("example.bvh", "example.glb", "example.gltf")}
     for name in ("example_per_camera.glb", "example_per_camera.gltf"):

@@ -136,7 +136,8 @@ def test_preview_command(motion, tmp_path, capsys):
 def test_shipped_example_contact_sheet(tmp_path):
     import torch
 
-    from flex2anim.inference import load_flex_model, reconstruct
+    from flex2anim.inference import reconstruct
+    from flex2anim.model.checkpoint import load_flex_model
     from flex2anim.keypoints.load import load_keypoints
 
     clip = load_keypoints(EXAMPLE)

@@ -13,6 +13,7 @@ import pygltflib
 import pytest
 
 import flex2anim.inference
+import flex2anim.model.checkpoint
 from _standin_flex import StandInFlex
 from flex2anim.cli import main
 from flex2anim.skeleton import H36M_INDICES, Skeleton
@@ -46,7 +47,7 @@ def _write(path: Path, data: dict) -> Path:
 
 @pytest.fixture()
 def standin(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(flex2anim.inference, "load_flex_model", lambda path, device: StandInFlex())
+    monkeypatch.setattr(flex2anim.model.checkpoint, "load_flex_model", lambda path, device: StandInFlex())
 
 
 def _run(args: list[str], capsys: pytest.CaptureFixture) -> tuple[int, str, str]:
@@ -241,7 +242,7 @@ def test_a_read_only_output_folder_is_refused_before_any_work(
     def no_model(path, device):
         raise AssertionError("the model was loaded before the output folder was checked")
 
-    monkeypatch.setattr(flex2anim.inference, "load_flex_model", no_model)
+    monkeypatch.setattr(flex2anim.model.checkpoint, "load_flex_model", no_model)
     clip = _write(tmp_path / "walk.json", _clip_json(10))
     locked = tmp_path / "locked"
     locked.mkdir()
@@ -296,7 +297,7 @@ def test_an_unwritable_output_folder_is_refused_before_any_work_even_as_root(
         raise AssertionError("the model was loaded before the output folder was checked")
 
     monkeypatch.setattr(tempfile, "mkdtemp", denied)
-    monkeypatch.setattr(flex2anim.inference, "load_flex_model", no_model)
+    monkeypatch.setattr(flex2anim.model.checkpoint, "load_flex_model", no_model)
     clip = _write(tmp_path / "walk.json", _clip_json(10))
     code, stdout, stderr = _run([str(clip), "-o", str(tmp_path / "new" / "walk.bvh")], capsys)
     _assert_refused(code, stdout, stderr, "cannot write to the folder")

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-import flex2anim.inference
+import flex2anim.model.checkpoint
 from _standin_flex import StandInFlex, StandInOutput
 from exporters.bvh import read_bvh
 from exporters.npz import read_motion_file
@@ -64,7 +64,7 @@ def _clip_json() -> dict:
 @pytest.fixture()
 def run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
     """``run(*options, suffix=".npz")``: the output file of ``flex2anim run`` on the clip with ``options``."""
-    monkeypatch.setattr(flex2anim.inference, "load_flex_model", lambda path, device: JitteryFlex())
+    monkeypatch.setattr(flex2anim.model.checkpoint, "load_flex_model", lambda path, device: JitteryFlex())
     clip = tmp_path / "walk.json"
     clip.write_text(json.dumps(_clip_json()))
     runs = iter(range(1000))

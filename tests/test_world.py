@@ -11,11 +11,10 @@ from _synthetic_motion import synthetic_motion
 from flex2anim.camera import CAMERA_TO_Y_UP
 from flex2anim.errors import InputError
 from flex2anim.kinematics import rest_positions, skeleton_points
-from flex2anim.motion import CameraTracks, Motion
+from flex2anim.motion import CameraTracks, Motion, camera_view_motion
 from flex2anim.skeleton import FOOT_JOINTS, NUM_JOINTS, Skeleton
 from flex2anim.world import (
     camera_to_world,
-    camera_view_motion,
     fit_world_alignment,
     reference_view_index,
     remove_horizontal_root_motion,

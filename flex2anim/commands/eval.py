@@ -42,7 +42,8 @@ def eval_command(data, model_path, clips, seed, out_dir, views_text, frames, no_
     from flex2anim.evaluation.mocap_eval import EvalConfig, load_clips, run_mocap_evaluation, select_clip_files
     from flex2anim.evaluation.report import rows_to_markdown, summary_markdown, write_report
     from flex2anim.evaluation.suite import default_methods
-    from flex2anim.inference import load_flex_model, resolve_device
+    from flex2anim.inference import resolve_device
+    from flex2anim.model.checkpoint import load_flex_model
     from flex2anim.model import default_model_path
 
     views = _parse_views(views_text) if views_text else (QUICK["views"] if quick else (1, 2, 3, 4, 8))

@@ -261,14 +261,13 @@ def write_outputs(
 ) -> None:
     """Write one reconstruction to each output (staged), with per-camera variants when asked.
 
-    BVH with ``per_camera``: also ``<stem>.<view>.bvh`` per view (:func:`flex2anim.world.camera_view_motion`);
+    BVH with ``per_camera``: also ``<stem>.<view>.bvh`` per view (:func:`flex2anim.motion.camera_view_motion`);
     glTF with ``per_camera``: one animation per view and the camera nodes in the same file.
     NPZ with ``sync``: also the view offsets and their confidence. PNG, GIF and MP4 with
     ``background`` (``(view, frame) -> RGB image``): drawn on the video frames.
     """
     from exporters import write_motion
-    from flex2anim.motion import camera_poses
-    from flex2anim.world import camera_view_motion
+    from flex2anim.motion import camera_poses, camera_view_motion
 
     motion = reconstruction.motion
     for path in outputs:
@@ -359,8 +358,9 @@ def run(inputs: tuple[Path, ...], outputs: tuple[Path, ...], out_dir: Path | Non
 
     from flex2anim.cleanup import CleanupOptions
     from flex2anim.commands.keypoints import parse_view_names
-    from flex2anim.inference import RunOptions, load_flex_model, reconstruct, resolve_device
+    from flex2anim.inference import RunOptions, reconstruct, resolve_device
     from flex2anim.keypoints import write_project_json
+    from flex2anim.model.checkpoint import load_flex_model
     from flex2anim.normalize import DEFAULT_FOCAL
     from flex2anim.sync import describe
 

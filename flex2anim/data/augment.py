@@ -62,7 +62,7 @@ def random_bone_lengths(rng: np.random.Generator, config: BoneLengthConfig = Bon
 
 def rest_height(lengths: np.ndarray) -> float:
     """T-pose height in metres (lowest to highest point) of the canonical skeleton with
-    ``(NUM_BONES,)`` lengths; equals ``Skeleton.from_bone_lengths(lengths).rest_height()``."""
+    ``(NUM_BONES,)`` lengths; equals ``kinematics.rest_height(Skeleton.from_bone_lengths(lengths))``."""
     offsets = bone_lengths_to_offsets(np.asarray(lengths, dtype=np.float64))
     heights = np.zeros(len(offsets))
     for point in range(1, len(offsets)):

@@ -81,6 +81,13 @@ def load_model(path: str | Path | None = None, device: str | torch.device = "cpu
     return model.to(device).eval()
 
 
+def load_flex_model(path: str | Path | None, device: torch.device) -> torch.nn.Module:
+    """The trained network in eval mode on ``device``; ``path=None`` = the shipped default model."""
+    if path is not None and not Path(path).is_file():
+        raise InputError("model file not found", path)
+    return load_model(None if path is None else str(path), device=str(device)).eval()
+
+
 def model_metadata(path: str | Path | None = None) -> dict[str, Any]:
     """The JSON metadata stored in a model file (``None``: the shipped model)."""
     return read_model_file(default_model_path() if path is None else path)[2]
