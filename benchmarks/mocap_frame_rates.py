@@ -115,7 +115,7 @@ def main() -> None:
         for key in ("header", "loader"):
             rates = sorted({round(r[f"{key}_fps"], 3) for r in group})
 
-            def median(name: str) -> float:
+            def median(name: str, key: str = key, group: list = group) -> float:
                 return float(np.nanmedian([r[key][name] for r in group]))
 
             flights = [a for r in group for a in r[key]["flights"]]

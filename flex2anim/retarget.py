@@ -127,7 +127,7 @@ class RetargetPreset:
             raise ValueError(f"preset {self.name!r} must map Hips")
         if self.up_axis not in ("y", "z"):
             raise ValueError(f"up_axis must be 'y' or 'z', got {self.up_axis!r}")
-        for joint, axes in self.reference_axes.items():
+        for axes in self.reference_axes.values():
             axes_to_matrix(axes)
 
 

@@ -35,3 +35,12 @@ def test_every_module_is_in_a_layer() -> None:
     modules = {f"flex2anim.{p.stem}" for p in package.glob("*.py") if p.stem != "__init__"}
     modules |= {f"flex2anim.{p.parent.name}" for p in package.glob("*/__init__.py")}
     assert sorted(modules - placed) == []
+
+
+def test_every_module_has_its_line_in_the_architecture_doc() -> None:
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    doc = (repo / "docs" / "architecture.md").read_text()
+    files = sorted(p.relative_to(repo).as_posix() for folder in ("flex2anim", "exporters") for p in (repo / folder).rglob("*.py"))
+    assert [f for f in files if f"| `{f}` |" not in doc] == []

@@ -8,8 +8,7 @@ import torch
 from flex2anim.errors import InputError
 from flex2anim.model import FlexNet, ModelConfig, default_model_path, load_model, model_metadata, save_model
 from flex2anim.model.checkpoint import read_model_file
-from flex2anim.normalize import CONFIDENCE_CHANNELS
-from flex2anim.normalize import INPUT_CHANNELS
+from flex2anim.normalize import CONFIDENCE_CHANNELS, INPUT_CHANNELS
 from flex2anim.skeleton import NUM_BONES, NUM_INPUT_JOINTS, NUM_JOINTS, POINT_NAMES
 
 TINY = ModelConfig(channels=32, encoder_channels=32, skeleton_channels=16, heads=2, fusion_blocks=1, encoder_blocks=2, view_blocks=1)
