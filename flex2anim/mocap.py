@@ -22,14 +22,13 @@ from flex2anim.motion import Motion
 from flex2anim.retarget import (
     RetargetPreset,
     Retargeting,
-    SourceSkeleton,
     build_retargeting,
     retarget_rotations,
     select_preset,
     source_point_positions,
 )
 from flex2anim.rotations import matrix_to_quat, quat_make_continuous
-from flex2anim.skeleton import POINT_NAMES
+from flex2anim.skeleton import POINT_NAMES, Skeleton
 
 MOCAP_SUFFIXES = (".bvh", ".bvh.gz")
 
@@ -88,12 +87,12 @@ def find_mocap_files(folders: str | Path | Iterable[str | Path]) -> list[Path]:
     return sorted(found)
 
 
-def source_skeleton(bvh: BvhData) -> SourceSkeleton:
+def source_skeleton(bvh: BvhData) -> Skeleton:
     """The BVH skeleton (metres) with its clip-mean local translations."""
-    return SourceSkeleton(
+    return Skeleton(
         joint_names=bvh.joint_names,
         parents=bvh.parents,
-        translations=bvh.local_translations().mean(axis=0),
+        offsets=bvh.local_translations().mean(axis=0),
         end_site_names=tuple(e.name for e in bvh.end_sites),
         end_site_parents=tuple(e.parent for e in bvh.end_sites),
         end_site_offsets=np.stack([e.offset for e in bvh.end_sites]) if bvh.end_sites else np.zeros((0, 3)),

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from flex2anim.kinematics import end_site_positions, forward_kinematics
 from flex2anim.motion import Motion
 from flex2anim.rotations import rotation_between
 from flex2anim.skeleton import (
@@ -41,6 +42,7 @@ from flex2anim.skeleton import (
     END_SITE_NAMES,
     END_SITE_PARENTS,
     JOINT_NAMES,
+    MIN_BONE_LENGTH,
     NUM_JOINTS,
     PARENTS,
     POINT_BONES,
@@ -51,7 +53,6 @@ from flex2anim.skeleton import (
 )
 
 _EPS_LENGTH = 1e-3  # metres: shorter source bones are treated as degenerate for directions.
-_MIN_BONE_LENGTH = 1e-3  # metres: floor of the lengths `to_canonical_lengths` derives.
 
 #: Junction joints: (up candidates, left-side candidates, right-side candidates).
 _JUNCTIONS: dict[str, tuple[tuple[str, ...], tuple[str, ...], tuple[str, ...]]] = {
@@ -67,31 +68,6 @@ PRIMARY_CHILD: dict[str, str] = {
     "LeftShoulder": "LeftArm", "LeftArm": "LeftForeArm", "LeftForeArm": "LeftHand",
     "RightShoulder": "RightArm", "RightArm": "RightForeArm", "RightForeArm": "RightHand",
 }
-
-
-@dataclass(frozen=True)
-class SourceSkeleton:
-    """A source skeleton's topology and rest geometry (metres, the source's world axes).
-
-    Attributes:
-        joint_names: ``S`` joint names, parent-first.
-        parents: ``S`` parent indices (``-1`` for the root).
-        translations: ``(S, 3)`` local translation of each joint from its parent (root: any).
-        end_site_names: ``E`` names of end sites.
-        end_site_parents: ``E`` joint indices.
-        end_site_offsets: ``(E, 3)`` offsets from their joints.
-    """
-
-    joint_names: tuple[str, ...]
-    parents: tuple[int, ...]
-    translations: np.ndarray
-    end_site_names: tuple[str, ...] = ()
-    end_site_parents: tuple[int, ...] = ()
-    end_site_offsets: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
-
-    @property
-    def point_names(self) -> tuple[str, ...]:
-        return self.joint_names + self.end_site_names
 
 
 @dataclass(frozen=True)
@@ -284,13 +260,13 @@ def normalise_joint_name(name: str) -> tuple[str | None, str | None, int]:
     return side, _ROLES.get(body), index
 
 
-def _end_sites_of(source: SourceSkeleton, joint: int) -> list[str]:
+def _end_sites_of(source: Skeleton, joint: int) -> list[str]:
     """Names of a joint's End Sites that are not degenerate (at least 1 mm from it)."""
     return [n for n, p, o in zip(source.end_site_names, source.end_site_parents, source.end_site_offsets)
             if p == joint and np.linalg.norm(o) > _EPS_LENGTH]
 
 
-def match_joint_names(source: SourceSkeleton) -> dict[str, str]:
+def match_joint_names(source: Skeleton) -> dict[str, str]:
     """Generic canonical point (joint or end site) → source point mapping from names and tree.
 
     Limbs are matched by role and side (synonyms in :data:`_ROLES`); ``Spine1`` is the
@@ -373,7 +349,7 @@ def match_joint_names(source: SourceSkeleton) -> dict[str, str]:
     return mapping
 
 
-def select_preset(source: SourceSkeleton, preset: str | RetargetPreset | None = None) -> RetargetPreset:
+def select_preset(source: Skeleton, preset: str | RetargetPreset | None = None) -> RetargetPreset:
     """The named preset, the first built-in preset whose names all exist, or a generic match."""
     if isinstance(preset, RetargetPreset):
         return preset
@@ -408,7 +384,7 @@ class Retargeting:
         corrections: ``(J, 3, 3)`` the constant ``C_j`` (identity for virtual joints).
         world: ``(3, 3)`` source world to the Y-up world.
         mapped_points: canonical point index (``POINT_NAMES``) → source point index
-            (``SourceSkeleton.point_names``) for every point FK must reproduce.
+            (the source ``Skeleton.point_names``) for every point FK must reproduce.
     """
 
     preset: RetargetPreset
@@ -436,30 +412,26 @@ def _frame_from_up_left(up: np.ndarray, left: np.ndarray) -> np.ndarray:
     return np.stack([x, y, np.cross(x, y)], axis=1)
 
 
-def _rest_positions(source: SourceSkeleton) -> np.ndarray:
-    """``(S, 3)`` joint positions of the source rest pose (zero rotations, root at its translation)."""
-    positions = np.zeros((len(source.joint_names), 3))
-    for j, p in enumerate(source.parents):
-        positions[j] = source.translations[j] + (positions[p] if p >= 0 else 0.0)
-    return positions
+def _rest_positions(source: Skeleton) -> np.ndarray:
+    """``(S, 3)`` joint positions of the source rest pose (zero rotations, root at its offset)."""
+    eye = np.broadcast_to(np.eye(3), (source.num_joints, 3, 3))
+    return forward_kinematics(eye, source.offsets, source.parents, source.offsets[0])[0]
 
 
-def _source_point_frames(source: SourceSkeleton) -> np.ndarray:
+def _source_point_frames(source: Skeleton) -> np.ndarray:
     """``(S + E,)`` source joint whose frame carries each source point."""
     return np.array(list(range(len(source.joint_names))) + list(source.end_site_parents), dtype=int)
 
 
-def source_point_positions(source: SourceSkeleton, global_rotations: np.ndarray, positions: np.ndarray) -> np.ndarray:
+def source_point_positions(source: Skeleton, global_rotations: np.ndarray, positions: np.ndarray) -> np.ndarray:
     """``(..., S + E, 3)`` source joints and end sites from FK output ``(..., S, 3, 3)``, ``(..., S, 3)``."""
     if not source.end_site_names:
         return positions
-    parents = list(source.end_site_parents)
-    ends = positions[..., parents, :] + np.einsum("...eij,ej->...ei", global_rotations[..., parents, :, :],
-                                                  source.end_site_offsets)
+    ends = end_site_positions(positions, global_rotations, source.end_site_parents, source.end_site_offsets)
     return np.concatenate([positions, ends], axis=-2)
 
 
-def _reference_pose(source: SourceSkeleton, preset: RetargetPreset, world: np.ndarray, vectors: np.ndarray,
+def _reference_pose(source: Skeleton, preset: RetargetPreset, world: np.ndarray, vectors: np.ndarray,
                     point_parent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(S, 3, 3)`` global frames and ``(S + E, 3)`` positions of the source's reference pose.
 
@@ -521,7 +493,7 @@ def _canonical_reference_frames(ref_points: dict[str, np.ndarray]) -> np.ndarray
 
 
 def build_retargeting(
-    source: SourceSkeleton,
+    source: Skeleton,
     preset: RetargetPreset,
     sample_rotations: np.ndarray | None = None,
     sample_points: np.ndarray | None = None,
@@ -548,7 +520,7 @@ def build_retargeting(
         raise ValueError(f"preset {preset.name!r}: source skeleton lacks {missing}")
     source_index = {name: i for i, name in enumerate(point_names)}
     world = _world_rotation(preset.up_axis)
-    vectors = np.concatenate([source.translations, source.end_site_offsets])
+    vectors = np.concatenate([source.offsets, source.end_site_offsets])
     point_parent = np.array(list(source.parents) + list(source.end_site_parents))
     if sample_rotations is None or sample_points is None:
         sample_rotations = np.broadcast_to(np.eye(3), (1, num_source, 3, 3))
@@ -655,7 +627,7 @@ def symmetric_source_lengths(skeleton: Skeleton) -> np.ndarray:
     if skeleton.joint_names != JOINT_NAMES or skeleton.end_site_names != END_SITE_NAMES:
         raise ValueError("needs a canonical-topology skeleton")
     offsets = np.concatenate([skeleton.offsets, skeleton.end_site_offsets])
-    return np.maximum(offsets_to_bone_lengths(offsets), _MIN_BONE_LENGTH)
+    return np.maximum(offsets_to_bone_lengths(offsets), MIN_BONE_LENGTH)
 
 
 def fit_canonical_lengths(motion: Motion, max_frames: int = 400) -> np.ndarray:
@@ -673,8 +645,6 @@ def fit_canonical_lengths(motion: Motion, max_frames: int = 400) -> np.ndarray:
     """
     from scipy.optimize import lsq_linear
 
-    from flex2anim.kinematics import forward_kinematics
-
     frames = np.unique(np.linspace(0, motion.num_frames - 1, min(max_frames, motion.num_frames)).astype(int))
     target = motion.world_points()[frames] - motion.root_positions[frames, None]
     local = motion.local_matrices()[frames]
@@ -686,7 +656,7 @@ def fit_canonical_lengths(motion: Motion, max_frames: int = 400) -> np.ndarray:
         parent = all_parents[k]
         design[:, k] = design[:, parent] if parent > 0 else 0.0
         design[:, k, :, POINT_BONES[k]] += global_rot[:, parent] @ POINT_DIRECTIONS[k]
-    result = lsq_linear(design.reshape(-1, design.shape[-1]), target.reshape(-1), bounds=(_MIN_BONE_LENGTH, np.inf))
+    result = lsq_linear(design.reshape(-1, design.shape[-1]), target.reshape(-1), bounds=(MIN_BONE_LENGTH, np.inf))
     return result.x
 
 

@@ -184,7 +184,8 @@ class Skeleton:
     Attributes:
         joint_names: ``J`` names, parent-first.
         parents: ``J`` parent indices, ``-1`` for the root.
-        offsets: ``(J, 3)`` offset of each joint from its parent in the rest pose (root: 0).
+        offsets: ``(J, 3)`` offset of each joint from its parent in the rest pose (the root's: its rest
+            position; 0 on the canonical skeleton; FK places the root at the given root translation).
         end_site_names: ``E`` names of the leaf end sites.
         end_site_parents: ``E`` joint indices the end sites hang from.
         end_site_offsets: ``(E, 3)`` offsets of the end sites from their joints.

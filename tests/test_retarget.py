@@ -28,7 +28,6 @@ from flex2anim.motion import Motion
 from flex2anim.retarget import (
     PRESETS,
     RetargetPreset,
-    SourceSkeleton,
     axes_to_matrix,
     fit_canonical_lengths,
     match_joint_names,
@@ -72,8 +71,8 @@ def fk_error(path: Path, preset: str | None = None) -> float:
     return float(np.linalg.norm(motion.world_points()[:, mapped] - source[:, mapped], axis=-1).max())
 
 
-def _source(names: list[str], parents: list[int]) -> SourceSkeleton:
-    return SourceSkeleton(tuple(names), tuple(parents), np.zeros((len(names), 3)))
+def _source(names: list[str], parents: list[int]) -> Skeleton:
+    return Skeleton(tuple(names), tuple(parents), np.zeros((len(names), 3)))
 
 
 # ---------------------------------------------------------------------------------- name matching
@@ -193,7 +192,7 @@ def test_canonical_bvh_round_trips_through_retargeting(tmp_path: Path) -> None:
     rotations[:, 0] = matrix_to_quat(to_z_up @ quat_to_matrix(motion.rotations[:, 0]))
     z_up = Motion(motion.skeleton, rotations, root @ to_z_up.T, fps=25.0)
     write_bvh(z_up, tmp_path / "z_up.bvh")
-    preset = select_preset(SourceSkeleton(JOINT_NAMES, motion.skeleton.parents, motion.skeleton.offsets))
+    preset = select_preset(Skeleton(JOINT_NAMES, motion.skeleton.parents, motion.skeleton.offsets))
     z_preset = RetargetPreset("z_up", preset.joints, preset.end_sites, up_axis="z")
     loaded = load_mocap_motion(tmp_path / "z_up.bvh", units="m", preset=z_preset)
     np.testing.assert_allclose(loaded.world_points()[:, :NUM_JOINTS], motion.world_points()[:, :NUM_JOINTS], atol=1e-5)
