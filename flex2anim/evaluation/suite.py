@@ -292,7 +292,8 @@ def score(outputs: Sequence[MethodOutput], samples: Sequence[Sample]) -> dict[st
     if all(o.contacts is not None for o in outputs):
         values["contact_f1"] = metrics.contact_f1(np.stack([o.contacts for o in outputs]), contacts_gt)
     if all(o.focal is not None for o in outputs):
-        truth = np.concatenate([np.asarray(s["focal_px"], dtype=np.float64)[:views, 0] / np.asarray(s["image_size"], dtype=np.float64)[:views].max(-1) for s in samples])
+        truth = np.concatenate([np.asarray(s["focal_px"], dtype=np.float64)[:views, 0]
+                                / np.asarray(s["image_size"], dtype=np.float64)[:views].max(-1) for s in samples])
         values["focal"] = float(100.0 * np.mean(np.abs(np.concatenate([o.focal for o in outputs]) / truth - 1.0)))
     if views >= 2 and all(o.camera_rotations is not None for o in outputs):
         cams = np.moveaxis(np.stack([o.camera_rotations for o in outputs]), 1, 0)  # (V, S, T, 3, 3)
