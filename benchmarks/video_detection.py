@@ -172,7 +172,7 @@ def main() -> None:
     print("\n6. PA-MPJPE (mm) against Pose2Sim's triangulation, 12 limb joints, shipped model, 4 views")
     import torch
 
-    from flex2anim.inference import load_flex_model
+    from flex2anim.model.checkpoint import load_flex_model
 
     model = load_flex_model(None, torch.device("cpu"))
     calibration = read_calibration(next((demo_folder() / "S00_Calibration").glob("*.toml")))

@@ -29,7 +29,7 @@ def render_video_preview(motion: Motion, clip: KeypointClip, frames: Callable[[i
     side by side, each its video frame (``frames(view, clip frame)``) with the overlays."""
     import cv2
 
-    from exporters.npz import camera_frame_points
+    from flex2anim.motion import camera_frame_points
     from flex2anim.keypoints.mapping import to_input_joints
     from flex2anim.preview import INPUT_BONES, weak_perspective_projection
     from flex2anim.skeleton import INPUT_INDICES
