@@ -98,9 +98,10 @@ def test_suite_runs_every_method_side_by_side():
     rows = evaluate_setting(samples, default_methods(model), views=2, noise=False, moving=False, seed=0)
     by_name = {r.method: r.values for r in rows}
     assert set(by_name) == {
-        "FLEX", "FLEX, view 0 only", "DLT, exact cameras", "DLT, cameras ±3 %", "DLT, cameras ±4 %",
+        "FLEX", "FLEX, view 0 only", "FLEX + refinement", "DLT, exact cameras", "DLT, cameras ±3 %", "DLT, cameras ±4 %",
         "DLT, estimated cameras", "DLT + IK, exact cameras",
     }
+    assert 0.0 <= by_name["FLEX + refinement"]["focal"] < 100.0  # the focal error (%) is reported
     assert by_name["DLT, exact cameras"]["mpjpe"] < 1e-3
     assert by_name["DLT, exact cameras"]["cam_rot"] < 1e-6
     assert by_name["DLT, cameras ±3 %"]["cam_rot"] < by_name["DLT, cameras ±4 %"]["cam_rot"]
