@@ -666,22 +666,23 @@ def refine(
     notes: tuple[str, ...] = ()
 
     # Initial cameras in the reference camera's frame: each view's network answer aligned with the
-    # reference view's over the frames both trust (one rigid fit over all their joints).
-    good = answer.reliable & answer.reliable[reference][None]
-    per_view = _network_points(answer)
+    # reference view's over the frames both trust (one rigid fit over all their joints), on the
+    # frames the calibration will use.
+    stride = max(1, -(-frames // options.calibration_frames))
+    sub = slice(0, frames, stride)
+    good = (answer.reliable & answer.reliable[reference][None])[:, sub]
+    per_view = _network_points(_slice_answer(answer, sub))
     cam_rot = np.empty((views, frames, 3, 3))
     cam_pos = np.empty((views, frames, 3))
     for k in range(views):
-        use = good[k] if good[k].sum() >= 1 else np.ones(frames, dtype=bool)
-        weight = (confidence[k] * confidence[reference])[use]
+        use = good[k] if good[k].sum() >= 1 else np.ones(good.shape[1], dtype=bool)
+        weight = (confidence[k, sub] * confidence[reference, sub])[use]
         cam_rot[k], cam_pos[k] = _rigid_fit(per_view[k, use], per_view[reference, use], weight)
     view_weight = np.ones(views)
     flagged: list[int] = []
     moving = np.array([r == "moving" for r in requested])
     with torch.enable_grad():
         # Every view not declared moving is first calibrated as static, on frames spread over the clip.
-        stride = max(1, -(-frames // options.calibration_frames))
-        sub = slice(0, frames, stride)
         sub_answer = _slice_answer(answer, sub)
         weights = confidence[:, sub]
         root_rot0, root_pos0 = _initial_world(sub_answer, cam_rot[:, sub], cam_pos[:, sub], weights.mean(-1) * sub_answer.reliable)
@@ -921,13 +922,22 @@ def _fit_body(problem: _Problem, options: RefineOptions, deadline: float | None,
 
 def _squared_from_tracks(local: np.ndarray, bones: np.ndarray, root_rot_cam: np.ndarray, root_pos_cam: np.ndarray,
                          focal: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """``(K, T, N)`` squared reprojection errors of a body seen through per-view root tracks."""
-    with torch.no_grad():
-        body = body_points(torch.as_tensor(local, dtype=torch.float64), torch.as_tensor(bones, dtype=torch.float64)).numpy()
-    inputs = body[:, list(INPUT_INDICES)]
-    in_cam = np.einsum("ktij,tpj->ktpi", root_rot_cam, inputs) + root_pos_cam[:, :, None]
-    predicted = project(in_cam, np.asarray(focal, dtype=np.float64)[:, None])
-    return ((predicted - uv) ** 2).sum(-1)
+    """``(K, T, N)`` squared reprojection errors of a body seen through per-view root tracks (in chunks
+    of :data:`_CHUNK` frames: bounded memory on long clips)."""
+    out = np.empty(uv.shape[:-1])
+    focal = np.asarray(focal, dtype=np.float64)[:, None]
+    for start in range(0, uv.shape[1], _CHUNK):
+        part = slice(start, start + _CHUNK)
+        with torch.no_grad():
+            body = body_points(torch.as_tensor(local[part], dtype=torch.float64),
+                               torch.as_tensor(bones, dtype=torch.float64)).numpy()[:, list(INPUT_INDICES)]
+        in_cam = np.einsum("ktij,tpj->ktpi", root_rot_cam[:, part], body) + root_pos_cam[:, part, None]
+        out[:, part] = ((project(in_cam, focal) - uv[:, part]) ** 2).sum(-1)
+    return out
+
+
+#: Frames per chunk of the whole-clip reprojection errors.
+_CHUNK = 4096
 
 
 def _raw_reprojection(answer: NetworkAnswer, uv: np.ndarray, confidence: np.ndarray, pixel_scale: np.ndarray,
