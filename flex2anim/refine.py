@@ -177,6 +177,15 @@ class Refinement:
     seconds: float
     notes: tuple[str, ...] = field(default_factory=tuple)
 
+    def camera_points(self, relative: bool = False) -> np.ndarray:
+        """``(K, T, J + E, 3)`` all skeleton points in each camera frame, metres (x right, y down,
+        z forward); root-relative with ``relative``."""
+        with torch.no_grad():
+            body = body_points(torch.as_tensor(self.local_rotations, dtype=torch.float64),
+                               torch.as_tensor(self.bone_lengths, dtype=torch.float64)).numpy()
+        points = np.einsum("ktij,tpj->ktpi", np.asarray(self.root_rotations, dtype=np.float64), body)
+        return points if relative else points + np.asarray(self.root_positions, dtype=np.float64)[:, :, None]
+
 
 # ----------------------------------------------------------------------------------------------
 # Small pure-torch pieces.
@@ -289,20 +298,15 @@ class _Parameters(torch.nn.Module):
     def __init__(self, problem: _Problem) -> None:
         super().__init__()
         frames, joints = problem.local0.shape[:2]
-        views = problem.uv.shape[0]
-        cam_frames = problem.cam_rot0.shape[1]
         zeros = lambda *shape: torch.nn.Parameter(torch.zeros(*shape, dtype=problem.uv.dtype, device=problem.uv.device))  # noqa: E731
         self.local = zeros(frames, joints - 1, 3)
         self.bones = zeros(NUM_BONES)
         self.root_rot = zeros(frames, 3)
         self.root_pos = zeros(frames, 3)
-        self.cam_rot = zeros(views, cam_frames, 3)
-        self.cam_pos = zeros(views, cam_frames, 3)
-        self.log_focal = zeros(views)
 
 
 def _state(params: _Parameters, problem: _Problem) -> dict[str, torch.Tensor]:
-    """The current rotations, lengths, points and cameras."""
+    """The current rotations, lengths and points, and the (calibrated, fixed) cameras."""
     # Corrections of each joint's rotation in the root frame (better conditioned than local corrections,
     # which swing a whole limb); the local rotations follow as parent^T @ joint.
     eye = torch.eye(3, dtype=problem.uv.dtype, device=problem.uv.device).expand(problem.global0.shape[0], 1, 3, 3)
@@ -311,14 +315,10 @@ def _state(params: _Parameters, problem: _Problem) -> dict[str, torch.Tensor]:
     bones = problem.bones0 * torch.exp(params.bones - params.bones.mean())
     root_rot = problem.root_rot0 @ rotvec_to_matrix(params.root_rot)
     root_pos = problem.root_pos0 + params.root_pos
-    # A static view among moving ones keeps one pose: its per-frame corrections are tied to their mean.
-    still = ~problem.moving[:, None, None]
-    cam_rot = problem.cam_rot0 @ rotvec_to_matrix(torch.where(still, params.cam_rot.mean(1, keepdim=True), params.cam_rot))
-    cam_pos = problem.cam_pos0 + torch.where(still, params.cam_pos.mean(1, keepdim=True), params.cam_pos)
     body = body_points(local, bones)
     world = body @ root_rot.transpose(-1, -2) + root_pos[:, None]
-    return {"local": local, "bones": bones, "root_rot": root_rot, "root_pos": root_pos, "cam_rot": cam_rot,
-            "cam_pos": cam_pos, "focal": problem.focal0 * torch.exp(params.log_focal), "world": world}
+    return {"local": local, "bones": bones, "root_rot": root_rot, "root_pos": root_pos, "cam_rot": problem.cam_rot0,
+            "cam_pos": problem.cam_pos0, "focal": problem.focal0, "world": world}
 
 
 def _reprojection(state: dict[str, torch.Tensor], problem: _Problem) -> torch.Tensor:
@@ -349,18 +349,11 @@ def _objective(params: _Parameters, problem: _Problem, options: RefineOptions, r
     prior = prior + ((state["local"][:, 1:] - problem.local0[:, 1:]) ** 2).sum() / 2.0 / options.rotation_sigma**2
     bones = params.bones - params.bones.mean()
     prior = prior + (bones**2).sum() / options.bone_sigma**2
-    if not options.focal_fixed:
-        prior = prior + (params.log_focal**2).sum() / options.focal_prior_sigma**2
     # Smoothness (accelerations in units per second^2).
     rate2 = problem.fps**2
     accel = _second_difference(state["world"], 0) * rate2
     prior = prior + (accel**2).sum() / options.acceleration_sigma**2
-    moving = problem.moving
-    if problem.cam_rot0.shape[1] > 1 and bool(moving.any()):
-        cam_acc = (_second_difference(state["cam_pos"][moving], 1) * rate2) ** 2
-        rot_acc = (_second_difference(state["cam_rot"][moving], 1) * rate2) ** 2
-        prior = prior + (cam_acc.sum() + rot_acc.sum() / 2.0) / options.camera_acceleration_sigma**2
-    if not bool(moving.any()):
+    if not bool(problem.moving.any()):
         feet = state["world"][:, list(FOOT_JOINTS)]
         speed2 = ((feet[1:] - feet[:-1]) ** 2).sum(-1) * rate2
         contact = torch.minimum(problem.contacts[1:], problem.contacts[:-1])
@@ -569,20 +562,13 @@ def _adam(params: _Parameters, names: Sequence[str], steps: int, loss_at: Callab
         optimiser.step()
 
 
-def _optimise(problem: _Problem, options: RefineOptions, deadline: float | None,
-              free_cameras: bool = True, free_focal: bool = True, free_bones: bool = True) -> _Parameters:
-    """Adam: the cameras and the root alone at the largest robust scale, then everything with the
-    robust scale annealed geometrically from ``robust_start`` to ``robust_end``."""
+def _optimise(problem: _Problem, options: RefineOptions, deadline: float | None, free_bones: bool = True) -> _Parameters:
+    """Adam through the calibrated cameras: the root alone at the largest robust scale, then the body
+    too (its bones when ``free_bones``) with the robust scale annealed geometrically from
+    ``robust_start`` to ``robust_end``."""
     params = _Parameters(problem)
-    frozen = set()
-    if not free_cameras:
-        frozen |= {"cam_rot", "cam_pos"}
-    if not free_focal or options.focal_fixed:
-        frozen.add("log_focal")
-    if not free_bones:
-        frozen.add("bones")
-    free = [n for n, _ in params.named_parameters() if n not in frozen]
-    warm = [n for n in free if n in ("cam_rot", "cam_pos", "log_focal", "root_rot", "root_pos")]
+    free = [n for n, _ in params.named_parameters() if free_bones or n != "bones"]
+    warm = ["root_rot", "root_pos"]
     start, end = options.robust_start, options.robust_end
     _adam(params, warm, options.iterations // 4, lambda f: _objective(params, problem, options, start),
           options.learning_rate, deadline)
@@ -902,7 +888,7 @@ def _fit_body(problem: _Problem, options: RefineOptions, deadline: float | None,
     clip); the window's results as numpy arrays."""
     frames = problem.uv.shape[1]
     # The cameras and focal lengths come from the calibration stage (or an earlier pass).
-    params = _optimise(problem, options, deadline, free_cameras=False, free_focal=False, free_bones=free_bones)
+    params = _optimise(problem, options, deadline, free_bones=free_bones)
     with torch.no_grad():
         state = _state(params, problem)
         squared = _reprojection(state, problem).double().cpu().numpy()

@@ -237,7 +237,11 @@ class Skeleton:
             raise ValueError(f"expected ({NUM_BONES},) bone lengths, got shape {lengths.shape}")
         if not np.all(np.isfinite(lengths)) or np.any(lengths <= 0):
             raise ValueError("bone lengths must be finite and positive")
-        offsets = bone_lengths_to_offsets(lengths)
+        return cls.from_point_offsets(bone_lengths_to_offsets(lengths))
+
+    @classmethod
+    def from_point_offsets(cls, offsets: np.ndarray) -> "Skeleton":
+        """The canonical topology with ``(J + E, 3)`` rest offsets of its joints then end sites (metres)."""
         return cls(
             joint_names=JOINT_NAMES,
             parents=PARENTS,

@@ -261,17 +261,14 @@ def flex_refined_limb_points(
     (default focal, reference view 0; no calibration involved), and the refinement itself."""
     from flex2anim.inference import image_unit_keypoints, network_answer
     from flex2anim.normalize import DEFAULT_FOCAL
-    from flex2anim.refine import body_points, refine
+    from flex2anim.refine import refine
 
     device = next(model.parameters()).device
     answer = network_answer(model, joints, widths, heights, DEFAULT_FOCAL, device=device, fps=fps)
     result = refine(answer, image_unit_keypoints(joints, widths, heights), np.maximum(widths, heights), fps,
                     np.full(len(joints), DEFAULT_FOCAL), 0, options)
-    with torch.no_grad():
-        body = body_points(torch.as_tensor(result.local_rotations, dtype=torch.float64),
-                           torch.as_tensor(result.bone_lengths, dtype=torch.float64)).numpy()
-    limbs = body[:, list(metrics.EVAL_POINTS)][:, LIMB_INPUT]
-    return np.einsum("ktij,tpj->ktpi", result.root_rotations, limbs), result
+    limbs = result.camera_points(relative=True)[:, :, list(metrics.EVAL_POINTS)][:, :, LIMB_INPUT]
+    return limbs, result
 
 
 def limb_scores(pred_cam: np.ndarray, reference: np.ndarray, calibration: Calibration,

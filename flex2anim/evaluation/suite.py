@@ -224,7 +224,7 @@ def flex_refined_method(model: torch.nn.Module, device: torch.device | str = "cp
     with no camera given: the default focal length as the start, the reference view 0."""
     from flex2anim.inference import image_unit_keypoints, network_answer
     from flex2anim.normalize import DEFAULT_FOCAL
-    from flex2anim.refine import RefineOptions, body_points, refine
+    from flex2anim.refine import RefineOptions, refine
 
     options = options or RefineOptions()
 
@@ -237,11 +237,7 @@ def flex_refined_method(model: torch.nn.Module, device: torch.device | str = "cp
         answer = network_answer(model, joints, size[:, 0], size[:, 1], DEFAULT_FOCAL, device=device, fps=fps)
         result = refine(answer, image_unit_keypoints(joints, size[:, 0], size[:, 1]), size.max(-1),
                         fps, np.full(views, DEFAULT_FOCAL), 0, options)
-        with torch.no_grad():
-            body = body_points(torch.as_tensor(result.local_rotations, dtype=torch.float64),
-                               torch.as_tensor(result.bone_lengths, dtype=torch.float64)).numpy()[:, _EVAL]
-        points = np.einsum("ktij,tpj->ktpi", result.root_rotations, body) + result.root_positions[:, :, None]
-        return MethodOutput(points, answer.contacts.astype(np.float64), result.root_rotations, time.perf_counter() - start,
+        return MethodOutput(result.camera_points()[:, :, _EVAL], answer.contacts.astype(np.float64), result.root_rotations, time.perf_counter() - start,
                             result.focal)
 
     return run

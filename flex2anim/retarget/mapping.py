@@ -11,7 +11,6 @@ from flex2anim.retarget.presets import RetargetPreset, axes_to_matrix
 from flex2anim.rotations import rotation_between
 from flex2anim.skeleton import (
     DEFAULT_BONE_LENGTHS,
-    END_SITE_NAMES,
     END_SITE_PARENTS,
     JOINT_NAMES,
     MIN_BONE_LENGTH,
@@ -210,14 +209,7 @@ def build_retargeting(
         return np.einsum("fij,fi->j", sample_rotations[:, point_frame[a]], delta) / len(delta)
 
     offsets = _canonical_offsets(mapped, mapped_ends, corrections, source_vector)
-    skeleton = Skeleton(
-        joint_names=JOINT_NAMES,
-        parents=PARENTS,
-        offsets=offsets[:NUM_JOINTS],
-        end_site_names=END_SITE_NAMES,
-        end_site_parents=END_SITE_PARENTS,
-        end_site_offsets=offsets[NUM_JOINTS:],
-    )
+    skeleton = Skeleton.from_point_offsets(offsets)
     mapped_points = {JOINT_NAMES.index(n): i for n, i in mapped.items()}
     mapped_points.update({POINT_NAMES.index(n): i for n, i in mapped_ends.items()})
     return Retargeting(preset, skeleton, source_frames, corrections, world, mapped_points)
