@@ -35,10 +35,11 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
+from flex2anim.bundle import BundleProblem, BundleSettings, adjust, point_information, smooth_points
 from flex2anim.camera import cameras_to_root_tracks, project, root_tracks_to_cameras, world_to_camera
 from flex2anim.errors import InputError
 from flex2anim.kinematics import end_site_positions, forward_kinematics
-from flex2anim.rotations import rotation_between
+from flex2anim.rotations import rotation_between, rotvec_to_matrix
 from flex2anim.skeleton import (
     BONE_NAMES, END_SITE_PARENTS, FOOT_JOINTS, INPUT_INDICES, INPUT_POINTS, JOINT_NAMES, NUM_BONES, NUM_JOINTS, PARENTS,
     POINT_NAMES, bone_lengths_to_offsets,
@@ -189,21 +190,6 @@ class Refinement:
 
 # ----------------------------------------------------------------------------------------------
 # Small pure-torch pieces.
-
-
-def rotvec_to_matrix(rotvec: torch.Tensor) -> torch.Tensor:
-    """``(..., 3)`` axis-angle (radians) to ``(..., 3, 3)`` rotation matrices (Rodrigues, safe at 0)."""
-    angle2 = (rotvec * rotvec).sum(-1, keepdim=True)[..., None]
-    small = angle2 < 1e-8
-    angle = angle2.clamp_min(1e-16).sqrt()
-    # sin(t)/t and (1 - cos t)/t^2 with their Taylor series near 0.
-    a = torch.where(small, 1.0 - angle2 / 6.0, torch.sin(angle) / angle)
-    b = torch.where(small, 0.5 - angle2 / 24.0, (1.0 - torch.cos(angle)) / angle2.clamp_min(1e-16))
-    x, y, z = rotvec.unbind(-1)
-    zero = torch.zeros_like(x)
-    skew = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], dim=-1).reshape(rotvec.shape[:-1] + (3, 3))
-    eye = torch.eye(3, dtype=rotvec.dtype, device=rotvec.device)
-    return eye + a * skew + b * (skew @ skew)
 
 
 def body_points(local_rotations: torch.Tensor, bone_lengths: torch.Tensor) -> torch.Tensor:
@@ -436,13 +422,70 @@ def _calibrated(problem: _Problem, options: RefineOptions, deadline: float | Non
     """The cameras and focal lengths estimated with the person as the calibration object.
 
     The body is relaxed to free 3D input joints per frame (near the network's body, rigid bones
-    of one symmetric length each, smooth in time), which makes the cameras' problem well conditioned;
-    the cameras, focal lengths and bone lengths found replace the problem's initial ones.  With
-    ``free_cameras=False`` only the joints move (the cameras were calibrated before).
+    of one symmetric length each), which makes the cameras' problem well conditioned; the cameras,
+    focal lengths and bone lengths found replace the problem's initial ones.  With
+    ``free_cameras=False`` only the joints move (the cameras were calibrated before).  Static rigs
+    are solved by Levenberg-Marquardt (:mod:`flex2anim.bundle`), rigs with a moving view by Adam
+    (a pose per frame, smooth in time).
     """
     with torch.no_grad():
         body = body_points(problem.local0, problem.bones0)
         start = (body @ problem.root_rot0.transpose(-1, -2) + problem.root_pos0[:, None])[:, list(INPUT_INDICES)]
+    if bool(problem.moving.any()):
+        cam_rot, cam_pos, focal, bones, points = _calibrated_moving(problem, start, options, deadline, free_cameras)
+    else:
+        cam_rot, cam_pos, focal, bones, points = _calibrated_static(problem, start, options, deadline, free_cameras)
+    with torch.no_grad():
+        # The world root follows: each frame's network body aligned with the calibrated points.
+        root_rot, root_pos = _align_bodies(body[:, list(INPUT_INDICES)], points, problem.weight.sum(0))
+        local = _swing_to_points(problem.local0, bones, root_rot, root_pos, points)
+    return replace(problem, cam_rot0=cam_rot, cam_pos0=cam_pos, focal0=focal, bones0=bones, root_rot0=root_rot,
+                   root_pos0=root_pos, points=points, local0=local, global0=torch.as_tensor(root_frame_rotations(local.double().cpu().numpy()),
+                                                                             dtype=local.dtype, device=local.device))
+
+
+#: Levenberg-Marquardt schedule of the static calibration: robust scales, and steps per scale.
+_BUNDLE_STAGES = 8
+_BUNDLE_STEPS = 4
+#: The same for the joints alone through calibrated cameras (a robust triangulation).
+_TRIANGULATION_STAGES = 3
+_TRIANGULATION_STEPS = 3
+
+
+def _calibrated_static(problem: _Problem, start: torch.Tensor, options: RefineOptions, deadline: float | None,
+                       free_cameras: bool) -> tuple[torch.Tensor, ...]:
+    """Static cameras and free joints by bundle adjustment: ``(cam_rot (K, 1, 3, 3), cam_pos (K, 1, 3),
+    focal (K,), bones (NUM_BONES,), points (T, N, 3))`` in the problem's dtype."""
+    f64 = lambda x: x.detach().to(torch.float64)  # noqa: E731
+    rigid = torch.tensor([(c, p, _RIGID_BONES.index(b)) for c, p, b in _RIGID_PAIRS], device=start.device)
+    lengths = f64(problem.bones0[_RIGID_BONES])
+    bundle = BundleProblem(
+        uv=f64(problem.uv), weight=f64(problem.weight), points=f64(start), prior_points=f64(start),
+        cam_rot=f64(problem.cam_rot0[:, 0]), cam_pos=f64(problem.cam_pos0[:, 0]), focal=f64(problem.focal0),
+        lengths=lengths, prior_lengths=lengths, prior_focal=f64(problem.focal0), pairs=rigid,
+    )
+    settings = BundleSettings(
+        noise=options.noise_px, robust_start=options.robust_start, robust_end=options.robust_end,
+        rigid_sigma=_RIGID_SIGMA, point_sigma=_POINT_SIGMA, bone_sigma=options.bone_sigma,
+        focal_sigma=options.focal_prior_sigma, free_cameras=free_cameras, free_focal=not options.focal_fixed,
+        stages=_BUNDLE_STAGES if free_cameras else _TRIANGULATION_STAGES,
+        iterations=_BUNDLE_STEPS if free_cameras else _TRIANGULATION_STEPS,
+    )
+    solved = adjust(bundle, settings, deadline)
+    # The joints smoothed in time, each frame weighted by how well the views fix it.
+    information = point_information(solved, settings, options.robust_end).cpu().numpy()
+    smoothed = smooth_points(solved.points.cpu().numpy(), information, problem.fps, options.acceleration_sigma)
+    solved = replace(solved, points=torch.as_tensor(smoothed, device=solved.points.device))
+    dtype = problem.uv.dtype
+    bones = problem.bones0.clone()
+    bones[_RIGID_BONES] = solved.lengths.to(dtype)
+    return (solved.cam_rot[:, None].to(dtype), solved.cam_pos[:, None].to(dtype), solved.focal.to(dtype), bones,
+            solved.points.to(dtype))
+
+
+def _calibrated_moving(problem: _Problem, start: torch.Tensor, options: RefineOptions, deadline: float | None,
+                       free_cameras: bool) -> tuple[torch.Tensor, ...]:
+    """As :func:`_calibrated_static` with a camera pose per frame for the moving views, by Adam."""
     params = _PointParameters(problem)
     still = ~problem.moving[:, None, None]
     child = [c for c, _, _ in _RIGID_PAIRS]
@@ -450,10 +493,13 @@ def _calibrated(problem: _Problem, options: RefineOptions, deadline: float | Non
     bone = [b for _, _, b in _RIGID_PAIRS]
     rate2 = problem.fps**2
 
+    def cameras() -> tuple[torch.Tensor, torch.Tensor]:
+        cam_rot = problem.cam_rot0 @ rotvec_to_matrix(torch.where(still, params.cam_rot.mean(1, keepdim=True), params.cam_rot))
+        return cam_rot, problem.cam_pos0 + torch.where(still, params.cam_pos.mean(1, keepdim=True), params.cam_pos)
+
     def loss_at(robust: float) -> torch.Tensor:
         frames = problem.uv.shape[1]
-        cam_rot = problem.cam_rot0 @ rotvec_to_matrix(torch.where(still, params.cam_rot.mean(1, keepdim=True), params.cam_rot))
-        cam_pos = problem.cam_pos0 + torch.where(still, params.cam_pos.mean(1, keepdim=True), params.cam_pos)
+        cam_rot, cam_pos = cameras()
         focal = problem.focal0 * torch.exp(params.log_focal)
         points = start + params.points
         uv = project(world_to_camera(points[None], cam_rot, cam_pos), focal[:, None])
@@ -468,10 +514,8 @@ def _calibrated(problem: _Problem, options: RefineOptions, deadline: float | Non
         prior = prior + (_rigid_log_corrections(params.bones) ** 2).sum() / options.bone_sigma**2
         if not options.focal_fixed:
             prior = prior + (params.log_focal**2).sum() / options.focal_prior_sigma**2
-        if problem.cam_rot0.shape[1] > 1 and bool(problem.moving.any()):
-            moving = problem.moving
-            prior = prior + ((_second_difference(cam_pos[moving], 1) * rate2) ** 2).sum() / options.camera_acceleration_sigma**2
-            prior = prior + ((_second_difference(cam_rot[moving], 1) * rate2) ** 2).sum() / 2.0 / options.camera_acceleration_sigma**2
+        prior = prior + ((_second_difference(cam_pos[problem.moving], 1) * rate2) ** 2).sum() / options.camera_acceleration_sigma**2
+        prior = prior + ((_second_difference(cam_rot[problem.moving], 1) * rate2) ** 2).sum() / 2.0 / options.camera_acceleration_sigma**2
         return (data + prior) / frames
 
     names = ["points"]
@@ -481,17 +525,9 @@ def _calibrated(problem: _Problem, options: RefineOptions, deadline: float | Non
     _adam(params, names, options.calibration_iterations, lambda f: loss_at(begin * (end / begin) ** f),
           options.learning_rate, deadline)
     with torch.no_grad():
-        cam_rot = problem.cam_rot0 @ rotvec_to_matrix(torch.where(still, params.cam_rot.mean(1, keepdim=True), params.cam_rot))
-        cam_pos = problem.cam_pos0 + torch.where(still, params.cam_pos.mean(1, keepdim=True), params.cam_pos)
-        # The world root follows: each frame's network body aligned with the calibrated points.
-        points = start + params.points
-        root_rot, root_pos = _align_bodies(body[:, list(INPUT_INDICES)], points, problem.weight.sum(0))
-        focal = problem.focal0 * torch.exp(params.log_focal)
-        bones = problem.bones0 * torch.exp(_rigid_log_corrections(params.bones))
-        local = _swing_to_points(problem.local0, bones, root_rot, root_pos, points)
-    return replace(problem, cam_rot0=cam_rot, cam_pos0=cam_pos, focal0=focal, bones0=bones, root_rot0=root_rot,
-                   root_pos0=root_pos, points=points, local0=local, global0=torch.as_tensor(root_frame_rotations(local.double().cpu().numpy()),
-                                                                             dtype=local.dtype, device=local.device))
+        cam_rot, cam_pos = cameras()
+        return (cam_rot, cam_pos, problem.focal0 * torch.exp(params.log_focal),
+                problem.bones0 * torch.exp(_rigid_log_corrections(params.bones)), start + params.points)
 
 
 #: Joints whose rotation is swung so that the named input point below them lies where the

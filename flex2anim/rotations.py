@@ -251,8 +251,33 @@ def rotation_between(a: torch.Tensor, b: torch.Tensor | np.ndarray) -> torch.Ten
     angle = torch.atan2(sin, cos)
     angle = torch.where(degenerate & (cos > 0), torch.zeros_like(angle), angle)
     # Rodrigues: R = I + sin(t) K + (1 - cos(t)) K^2 with K the cross-product matrix of the axis.
-    x, y, z = unit_axis.unbind(-1)
-    zero = torch.zeros_like(x)
-    k = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], dim=-1).reshape(x.shape + (3, 3))
+    k = cross_matrix(unit_axis)
     eye = torch.eye(3, dtype=a.dtype, device=a.device)
     return eye + torch.sin(angle)[..., None] * k + (1 - torch.cos(angle))[..., None] * (k @ k)
+
+
+def cross_matrix(vectors: torch.Tensor) -> torch.Tensor:
+    """``(..., 3, 3)`` cross-product matrices ``[v]_x`` of ``(..., 3)`` vectors: ``[v]_x w = v x w``."""
+    import torch
+
+    _check_last(vectors, (3,), "vectors")
+    x, y, z = vectors.unbind(-1)
+    zero = torch.zeros_like(x)
+    return torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], dim=-1).reshape(vectors.shape[:-1] + (3, 3))
+
+
+def rotvec_to_matrix(rotvec: torch.Tensor) -> torch.Tensor:
+    """``(..., 3)`` axis-angle vectors (radians) to ``(..., 3, 3)`` rotation matrices (Rodrigues;
+    exact and differentiable at 0, where :func:`roma.rotvec_to_rotmat` is not twice differentiable)."""
+    import torch
+
+    _check_last(rotvec, (3,), "rotvec")
+    angle2 = (rotvec * rotvec).sum(-1, keepdim=True)[..., None]
+    small = angle2 < 1e-8
+    angle = angle2.clamp_min(1e-16).sqrt()
+    # sin(t)/t and (1 - cos t)/t^2 with their Taylor series near 0.
+    a = torch.where(small, 1.0 - angle2 / 6.0, torch.sin(angle) / angle)
+    b = torch.where(small, 0.5 - angle2 / 24.0, (1.0 - torch.cos(angle)) / angle2.clamp_min(1e-16))
+    skew = cross_matrix(rotvec)
+    eye = torch.eye(3, dtype=rotvec.dtype, device=rotvec.device)
+    return eye + a * skew + b * (skew @ skew)

@@ -14,7 +14,8 @@ from scipy.spatial.transform import Rotation
 
 from flex2anim.evaluation.synthetic import synthetic_sample
 from flex2anim.inference import RunOptions, image_unit_keypoints, reconstruct_joints
-from flex2anim.refine import NetworkAnswer, RefineOptions, body_points, refine, rotvec_to_matrix
+from flex2anim.refine import NetworkAnswer, RefineOptions, body_points, refine
+from flex2anim.rotations import rotvec_to_matrix
 from flex2anim.skeleton import INPUT_INDICES
 
 from _standin_flex import StandInFlex
