@@ -272,7 +272,7 @@ def draw_samples(data: list[Path], count: int, frames: int, seed: int, noise: fl
 def sample_calibration(sample: dict, sigma: float, rng: np.random.Generator) -> Calibration:
     """The sample's static cameras as a calibration, perturbed by ``sigma`` (0 = exact)."""
     from flex2anim.evaluation.camera_perturbation import perturb_cameras
-    from flex2anim.evaluation.triangulation import intrinsics_matrix
+    from flex2anim.triangulation import intrinsics_matrix
 
     rotations = np.asarray(sample["camera_rotations"], dtype=np.float64)[:, 0]
     centres = np.asarray(sample["camera_centres"], dtype=np.float64)[:, 0]

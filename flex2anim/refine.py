@@ -37,9 +37,11 @@ import torch
 
 from flex2anim.bundle import BundleProblem, BundleSettings, adjust, point_information, smooth_points
 from flex2anim.camera import cameras_to_root_tracks, project, root_tracks_to_cameras, world_to_camera
+from flex2anim.epipolar import estimate_cameras
 from flex2anim.errors import InputError
 from flex2anim.kinematics import end_site_positions, forward_kinematics
 from flex2anim.rotations import rotation_between, rotvec_to_matrix
+from flex2anim.triangulation import triangulate
 from flex2anim.skeleton import (
     BONE_NAMES, END_SITE_PARENTS, FOOT_JOINTS, INPUT_INDICES, INPUT_POINTS, JOINT_NAMES, NUM_BONES, NUM_JOINTS, PARENTS,
     POINT_NAMES, bone_lengths_to_offsets,
@@ -94,7 +96,7 @@ class RefineOptions:
     acceleration_sigma: float = 30.0
     camera_acceleration_sigma: float = 3.0
     contact_sigma: float = 0.1
-    point_sigma: float = 0.01
+    point_sigma: float = 0.005
     bad_view_ratio: float = 3.0
     chunk_frames: int = 1500
     overlap_frames: int = 60
@@ -711,6 +713,20 @@ def refine(
         problem = _problem(uv[:, sub], weights, pixel_scale, sub_answer, root_rot0, root_pos0, cam_rot[:, :1],
                            cam_pos[:, :1], focal, np.zeros(views, dtype=bool), fps / stride, device)
         problem = _calibrated(problem, options, deadline)
+        # A second start from the 2D alone (essential matrices), kept when it explains the 2D better:
+        # the network's relative cameras can be far off (a view it reads back to front, wide baselines).
+        epipolar = _epipolar_cameras(uv[:, sub], weights, focal, reference, answer.bone_lengths,
+                                     options.noise_px)
+        if epipolar is not None:
+            rot_e = np.broadcast_to(epipolar[0][:, None], (views, len(sub_answer.reliable[0]), 3, 3))
+            pos_e = np.broadcast_to(epipolar[1][:, None], (views, len(sub_answer.reliable[0]), 3))
+            root_rot_e, root_pos_e = _initial_world(sub_answer, rot_e, pos_e, weights.mean(-1) * sub_answer.reliable)
+            second = _calibrated(_problem(uv[:, sub], weights, pixel_scale, sub_answer, root_rot_e, root_pos_e,
+                                          rot_e[:, :1], pos_e[:, :1], focal, np.zeros(views, dtype=bool), fps / stride,
+                                          device), options, deadline)
+            if _calibration_cost(second, options) < _calibration_cost(problem, options):
+                problem = second
+                notes += ("cameras: the start from the 2D alone (epipolar geometry) fitted better than the network's",)
         cam_rot[:] = problem.cam_rot0.double().cpu().numpy()
         cam_pos[:] = problem.cam_pos0.double().cpu().numpy()
         focal = problem.focal0.double().cpu().numpy()
@@ -765,6 +781,50 @@ def refine(
         out["local"].astype(np.float32), bones.astype(np.float32), root_cam_rot, root_cam_pos, out["cam_rot"],
         out["cam_pos"], focal, rigs, refined_px, raw_px, tuple(flagged), True, seconds, notes,
     )
+
+
+def _epipolar_cameras(uv: np.ndarray, confidence: np.ndarray, focal: np.ndarray, reference: int, bones: np.ndarray,
+                      threshold: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """Static cameras from the 2D alone: each view's essential matrix with the reference view at the
+    given focal lengths (:func:`flex2anim.epipolar.estimate_cameras`), scaled so that the limbs
+    they triangulate have the network's lengths.
+
+    Args:
+        uv: ``(K, T, N, 2)`` image units; confidence: ``(K, T, N)``; focal: ``(K,)`` image units;
+            bones: ``(NUM_BONES,)`` metres; threshold: RANSAC inlier distance, image units.
+
+    Returns:
+        ``((K, 3, 3) world-from-camera, (K, 3) centres)`` in the reference camera's frame, or
+        ``None`` where the views share too few keypoints or the scale is undefined.
+    """
+    views = len(uv)
+    order = [reference] + [k for k in range(views) if k != reference]
+    keypoints = np.concatenate([uv, confidence[..., None]], axis=-1)[order]
+    try:
+        cams = estimate_cameras(keypoints, focal[order], np.zeros((views, 2)), np.random.default_rng(0),
+                                threshold_px=threshold)
+    except ValueError:
+        return None
+    normalised = uv[order] / focal[order][:, None, None, None]
+    points = triangulate(normalised, confidence[order], cams.projections()[:, None])
+    child, parent, bone = (list(column) for column in zip(*_RIGID_PAIRS))
+    lengths = np.linalg.norm(points[:, child] - points[:, parent], axis=-1)
+    ratio = np.asarray(bones, dtype=np.float64)[bone] / lengths
+    ratio = ratio[np.isfinite(ratio) & (ratio > 0)]
+    if ratio.size == 0:
+        return None
+    scale = float(np.median(ratio))
+    rotations = np.empty((views, 3, 3))
+    centres = np.empty((views, 3))
+    rotations[order] = np.swapaxes(cams.cam_from_ref, -1, -2)
+    centres[order] = -(rotations[order] @ cams.translations[..., None])[..., 0] * scale
+    return rotations, centres
+
+
+def _calibration_cost(problem: _Problem, options: RefineOptions) -> float:
+    """The robust reprojection cost of a calibration stage's joints at the final robust scale."""
+    squared = torch.as_tensor(_point_residuals(problem))
+    return float((problem.weight.double().cpu() * geman_mcclure(squared, options.robust_end)).sum())
 
 
 def _point_residuals(problem: _Problem) -> np.ndarray:

@@ -6,11 +6,11 @@ import torch
 
 from flex2anim.evaluation import metrics
 from flex2anim.evaluation.camera_perturbation import perturb_cameras
-from flex2anim.evaluation.essential import estimate_cameras
+from flex2anim.epipolar import estimate_cameras
 from flex2anim.evaluation.ik_baseline import fit_skeleton
 from flex2anim.evaluation.suite import default_methods, evaluate_setting
 from flex2anim.evaluation.synthetic import synthetic_sample
-from flex2anim.evaluation.triangulation import projection_matrices, triangulate
+from flex2anim.triangulation import projection_matrices, triangulate
 from flex2anim.model import FlexNet, ModelConfig
 from flex2anim.skeleton import INPUT_INDICES
 

@@ -9,7 +9,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from flex2anim.evaluation.pose2sim import CALIBRATION_FROM_TRC, Calibration, read_calibration, read_trc, write_calibration
-from flex2anim.evaluation.triangulation import intrinsics_matrix, projection_matrices
+from flex2anim.triangulation import intrinsics_matrix, projection_matrices
 from flex2anim.keypoints import load_keypoints
 from flex2anim.keypoints.openpose import write_camera_folder
 from flex2anim.skeleton import H36M_NAMES

@@ -30,7 +30,7 @@ from scipy.spatial.transform import Rotation
 from flex2anim.errors import InputError
 from flex2anim.evaluation import metrics
 from flex2anim.evaluation.report import markdown_table
-from flex2anim.evaluation.triangulation import triangulate
+from flex2anim.triangulation import triangulate
 from flex2anim.skeleton import INPUT_JOINT_NAMES
 
 if TYPE_CHECKING:

@@ -38,10 +38,10 @@ import torch
 from flex2anim.camera import camera_to_world, world_to_camera
 from flex2anim.evaluation import metrics
 from flex2anim.evaluation.camera_perturbation import perturb_cameras
-from flex2anim.evaluation.essential import estimate_cameras, normalised_points
+from flex2anim.epipolar import estimate_cameras, normalised_points
 from flex2anim.evaluation.ik_baseline import fit_skeleton
 from flex2anim.evaluation.report import MetricRow
-from flex2anim.evaluation.triangulation import (
+from flex2anim.triangulation import (
     project, projection_matrices, triangulate,
 )
 from flex2anim.kinematics import rest_positions

@@ -21,7 +21,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from flex2anim.camera import look_at, world_to_camera
-from flex2anim.evaluation.triangulation import project, projection_matrices
+from flex2anim.triangulation import project, projection_matrices
 from flex2anim.kinematics import skeleton_points
 from flex2anim.normalize import model_inputs
 from flex2anim.skeleton import (

@@ -21,7 +21,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from flex2anim.evaluation.triangulation import triangulate
+from flex2anim.triangulation import triangulate
 
 _SAMPLE = 8
 
