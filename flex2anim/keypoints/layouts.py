@@ -79,6 +79,21 @@ def layout_names(layout: str) -> tuple[str, ...]:
         raise ValueError(f"unknown layout {layout!r} (known: {', '.join(LAYOUTS)})") from None
 
 
+def mirror_name(name: str) -> str:
+    """The keypoint name of the other side: ``left`` <-> ``right`` as an underscore-separated word
+    (``left_shoulder`` -> ``right_shoulder``, ``mouth_left`` -> ``mouth_right``); central names unchanged."""
+    other = {"left": "right", "right": "left"}
+    return "_".join(other.get(word, word) for word in name.split("_"))
+
+
+def mirror_indices(layout: str) -> np.ndarray:
+    """``(N,)`` int: for each keypoint of ``layout``, the index of its other-side counterpart
+    (itself for central keypoints, and for keypoints whose names do not say their side, such as
+    ``wholebody133``'s ``face_*``)."""
+    names = layout_names(layout)
+    return np.array([names.index(mirror_name(n)) if mirror_name(n) in names else i for i, n in enumerate(names)])
+
+
 def is_prefix_layout(layout: str, of: str) -> bool:
     """Whether ``layout``'s keypoints are the first keypoints of layout ``of`` (``coco17`` of
     ``wholebody133``, ``body25b`` or ``halpe26``), so that ``of`` data can be read as ``layout``."""
