@@ -107,7 +107,8 @@ def test_many_clips_into_a_folder(tmp_path: Path, standin: None, capsys: pytest.
 
 @pytest.mark.parametrize(
     "problem",
-    ["malformed", "nan", "mismatched", "empty_folder", "output_extension", "reference_view", "too_many_views", "focal"],
+    ["malformed", "nan", "mismatched", "empty_folder", "output_extension", "reference_view", "too_many_views", "focal",
+     "swap_fix"],
 )
 def test_bad_inputs_exit_2_and_write_nothing(tmp_path: Path, standin: None, capsys: pytest.CaptureFixture, problem: str) -> None:
     good = _write(tmp_path / "good.json", _clip_json(20))
@@ -129,7 +130,8 @@ def test_bad_inputs_exit_2_and_write_nothing(tmp_path: Path, standin: None, caps
         _write(bad, _clip_json(5, tuple(f"c{i}" for i in range(9))))
     else:
         bad = good
-        extra = {"reference_view": ["--reference-view", "top"], "focal": ["--focal", "1,2,3"]}.get(problem, [])
+        extra = {"reference_view": ["--reference-view", "top"], "focal": ["--focal", "1,2,3"],
+                 "swap_fix": ["--no-swap-fix"]}.get(problem, [])
     out = tmp_path / "out"
     if problem == "output_extension":
         args = [str(good), "-o", str(out / "x.bvh"), "-o", str(out / "x.fbx")]
@@ -139,7 +141,8 @@ def test_bad_inputs_exit_2_and_write_nothing(tmp_path: Path, standin: None, caps
     code, stdout, stderr = _run(args, capsys)
     assert code == 2
     assert stderr.startswith("flex2anim: error: ") and len(stderr.strip().splitlines()) == 1
-    expected = {"reference_view": "reference view", "focal": "focal", "output_extension": ".fbx", "too_many_views": "9 views"}
+    expected = {"reference_view": "reference view", "focal": "focal", "output_extension": ".fbx", "too_many_views": "9 views",
+                "swap_fix": "--no-swap-fix is for videos"}
     assert expected.get(problem, "") in stderr
     assert not out.exists()
     assert stdout == ""

@@ -16,6 +16,13 @@ def sync_option(default_help: str):
                              "together), or one per view, seconds or frames, e.g. 0,0.12,7f,22f. " + default_help)
 
 
+def swap_fix_option():
+    """The ``--no-swap-fix`` flag shared by ``detect`` and ``run`` (videos only)."""
+    return click.option("--no-swap-fix", is_flag=True,
+                        help="Videos: keep the detector's left/right labels as they are (by default its left/right "
+                             "swaps are undone, see docs/video.md).")
+
+
 def check_outputs_free(paths: list[Path], inputs: list[Path]) -> None:
     """Refuse to write over an input file."""
     sources = {p.resolve() for p in inputs}
@@ -29,12 +36,13 @@ def check_outputs_free(paths: list[Path], inputs: list[Path]) -> None:
 @click.option("-o", "--output", required=True, type=click.Path(path_type=Path), help="Project keypoint JSON to write.")
 @click.option("--detector", default="mediapipe", show_default=True, help="2D detector.")
 @sync_option("Default: none.")
-def detect(videos: tuple[Path, ...], output: Path, detector: str, sync_mode: str | None) -> None:
+@swap_fix_option()
+def detect(videos: tuple[Path, ...], output: Path, detector: str, sync_mode: str | None, no_swap_fix: bool) -> None:
     """Detect one person per frame in VIDEO... and write the project keypoint JSON.
 
-    One view per video, named after the file. The main subject is followed in each view (see
-    docs/video.md). Views of different frame rates are brought to the highest; views of
-    different lengths are cut to the span they share.
+    One view per video, named after the file. The main subject is followed in each view and its
+    left/right swaps are undone (see docs/video.md). Views of different frame rates are brought
+    to the highest; views of different lengths are cut to the span they share.
 
     \b
       flex2anim detect cam01.mp4 cam02.mp4 -o clip.json
@@ -46,7 +54,7 @@ def detect(videos: tuple[Path, ...], output: Path, detector: str, sync_mode: str
     if output.suffix.lower() != ".json":
         raise InputError("the keypoint output must be a .json file", output)
     check_outputs_free([output], list(videos))
-    tracks, _ = detect_videos(list(videos), detector)
+    tracks, _ = detect_videos(list(videos), detector, fix_swaps=not no_swap_fix)
     result = synchronise(tracks, "mediapipe33", sync_mode or "none", source=", ".join(map(str, videos)))
     if sync_mode not in (None, "none"):
         for line in describe(result, [t.name for t in tracks]):

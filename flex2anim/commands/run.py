@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Iterable
 import click
 
 from flex2anim.commands.output_paths import check_output_paths, sigterm_as_exit
-from flex2anim.commands.detect import check_outputs_free, sync_option
+from flex2anim.commands.detect import check_outputs_free, swap_fix_option, sync_option
 from flex2anim.errors import InputError
 
 if TYPE_CHECKING:
@@ -114,13 +114,14 @@ def plan_jobs(
 
 
 def load_clips(jobs: list[ClipJob], layout: str | None, fps: float | None, width: int | None, height: int | None,
-               view_names: list[str] | None, sequence: str | None, sync_mode: str | None, keypoints_out: Path | None
-               ) -> tuple[list["KeypointClip"], list["SyncResult | None"], "Callable[[int, int], np.ndarray] | None"]:
+               view_names: list[str] | None, sequence: str | None, sync_mode: str | None, keypoints_out: Path | None,
+               fix_swaps: bool = True) -> tuple[list["KeypointClip"], list["SyncResult | None"], "Callable[[int, int], np.ndarray] | None"]:
     """The clips of the jobs, synchronised by ``sync_mode``, with their sync results (``None``
     where not synchronised) and, for videos, the frame lookup for previews.
 
-    Videos (all INPUTs, one clip) are detected (:mod:`flex2anim.video`); views are synchronised
-    only when ``--sync`` asks (``none``: videos start together and are cut to the shortest).
+    Videos (all INPUTs, one clip) are detected (:mod:`flex2anim.video`; ``fix_swaps``: their
+    left/right swaps undone); views are synchronised only when ``--sync`` asks (``none``: videos
+    start together and are cut to the shortest).
     """
     from flex2anim.keypoints import load_keypoints
     from flex2anim.sync import synchronise, tracks_of_clip
@@ -142,9 +143,11 @@ def load_clips(jobs: list[ClipJob], layout: str | None, fps: float | None, width
         from flex2anim.video.frames import VideoFrames
         from flex2anim.video.tracks import detect_videos
 
-        tracks, infos = detect_videos(videos)
+        tracks, infos = detect_videos(videos, fix_swaps=fix_swaps)
         result = synchronise(tracks, "mediapipe33", sync_mode or "none", source=", ".join(map(str, videos)))
         return [result.clip], [result if sync_mode not in (None, "none") else None], VideoFrames(infos, result)
+    if not fix_swaps:
+        raise InputError("--no-swap-fix is for videos (keypoint files are read as they are)")
     clips, syncs = [], []
     for job in jobs:
         clip = load_keypoints(job.inputs, layout=layout, fps=fps, width=width, height=height, view_names=view_names,
@@ -335,13 +338,14 @@ def write_outputs(
 @click.option("--refine-time", type=float, default=None, metavar="SECONDS", help="Refinement time budget per clip.")
 @click.option("--preview", type=click.Path(path_type=Path), help="Also render a preview (.png contact sheet, .gif/.mp4 animation).")
 @sync_option("Default: none.")
+@swap_fix_option()
 @click.option("--keypoints-out", type=click.Path(path_type=Path), help="Also write the (synchronised) 2D keypoints as project JSON.")
 def run(inputs: tuple[Path, ...], outputs: tuple[Path, ...], out_dir: Path | None, formats: str | None,
         model_path: Path | None, device: str, units: str, fps: float | None, layout: str | None, width: int | None,
         height: int | None, view_names: str | None, sequence: str | None, focal: str | None, reference_view: str | None, root_motion: str, per_camera: bool,
         no_contact_smoothing: bool, no_foot_lock: bool, no_floor: bool, smooth_rotations: float,
         no_refine: bool, rig: str, refine_iterations: int | None, refine_time: float | None,
-        preview: Path | None, sync_mode: str | None, keypoints_out: Path | None) -> None:
+        preview: Path | None, sync_mode: str | None, no_swap_fix: bool, keypoints_out: Path | None) -> None:
     """Reconstruct animation files from multi-view 2D keypoints or videos.
 
     INPUTS are keypoint files or folders, or videos (one view each: detected first, see
@@ -384,7 +388,7 @@ def run(inputs: tuple[Path, ...], outputs: tuple[Path, ...], out_dir: Path | Non
         try:
             staging.prepare(p for job in jobs for p in job.outputs)
             clips, syncs, background = load_clips(jobs, layout, fps, width, height, names, sequence, sync_mode,
-                                                  keypoints_out)
+                                                  keypoints_out, fix_swaps=not no_swap_fix)
             if per_camera:
                 extra = [per_camera_bvh_path(p, view.name) for job, clip in zip(jobs, clips) for p in job.outputs
                          if p.suffix.lower() == ".bvh" for view in clip.views]

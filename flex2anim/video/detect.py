@@ -12,7 +12,8 @@ through mediapipe 0.10.14's legacy ``solutions.pose`` API, whose wheel carries t
 detection and landmark models: nothing is downloaded. In video mode it detects the person once
 and then tracks it from frame to frame (the previous frame's landmarks give the next region of
 interest), which keeps it on one person; :mod:`flex2anim.video.subject` makes sure that person
-is the main subject.
+is the main subject. MediaPipe sometimes labels a person the wrong way round (seen from behind);
+its left/right swaps are undone by default (:func:`flex2anim.keypoints.swaps.fix_left_right_swaps`).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from typing import Callable, Iterable, Protocol
 import numpy as np
 
 from flex2anim.errors import InputError
+from flex2anim.keypoints.swaps import fix_left_right_swaps
 from flex2anim.video import require_extra
 from flex2anim.video.subject import continues, crop_box, torso
 
@@ -49,29 +51,34 @@ class MediaPipePose:
     Args:
         min_detection_confidence: person detector threshold.
         min_tracking_confidence: below this landmark-tracking score the person is detected anew.
+        fix_swaps: undo left/right label swaps (:func:`flex2anim.keypoints.swaps.fix_left_right_swaps`).
     """
 
     name = "mediapipe"
     layout = "mediapipe33"
 
-    def __init__(self, min_detection_confidence: float = 0.5, min_tracking_confidence: float = 0.5) -> None:
+    def __init__(self, min_detection_confidence: float = 0.5, min_tracking_confidence: float = 0.5,
+                 fix_swaps: bool = True) -> None:
         require_extra("mediapipe")
         self.min_detection_confidence = min_detection_confidence
         self.min_tracking_confidence = min_tracking_confidence
+        self.fix_swaps = fix_swaps
 
     def detect(self, frames: Iterable[np.ndarray], width: int, height: int,
                progress: Callable[[int], None] | None = None) -> np.ndarray:
-        """See :class:`Detector`; the track is kept on the main subject (:mod:`flex2anim.video.subject`)."""
+        """See :class:`Detector`; the track is kept on the main subject (:mod:`flex2anim.video.subject`)
+        and, with ``fix_swaps``, its left/right swaps are undone."""
         from mediapipe.python.solutions import pose as mp_pose
 
         settings = dict(model_complexity=1, min_detection_confidence=self.min_detection_confidence)
         with mp_pose.Pose(static_image_mode=False, smooth_landmarks=True,
                           min_tracking_confidence=self.min_tracking_confidence, **settings) as tracker, \
                 mp_pose.Pose(static_image_mode=True, **settings) as single:
-            return follow_subject(
+            keypoints = follow_subject(
                 frames, lambda image: tracker.process(image).pose_landmarks,
                 lambda image: single.process(image).pose_landmarks, width, height, self.layout, progress,
             )
+        return fix_left_right_swaps(keypoints, self.layout).keypoints if self.fix_swaps else keypoints
 
 
 Landmarks = Callable[[np.ndarray], object]
@@ -121,12 +128,12 @@ def landmarks_to_pixels(landmarks, width: int, height: int) -> np.ndarray:
     return out
 
 
-#: Detector name -> factory.
-DETECTORS: dict[str, Callable[[], Detector]] = {"mediapipe": MediaPipePose}
+#: Detector name -> factory (keyword options: ``fix_swaps``).
+DETECTORS: dict[str, Callable[..., Detector]] = {"mediapipe": MediaPipePose}
 
 
-def make_detector(name: str) -> Detector:
-    """A detector by its name in :data:`DETECTORS`."""
+def make_detector(name: str, fix_swaps: bool = True) -> Detector:
+    """A detector by its name in :data:`DETECTORS`; ``fix_swaps``: undo its left/right swaps."""
     if name not in DETECTORS:
         raise InputError(f"unknown detector {name!r} (known: {', '.join(DETECTORS)})")
-    return DETECTORS[name]()
+    return DETECTORS[name](fix_swaps=fix_swaps)

@@ -26,17 +26,18 @@ def view_name(path: Path, taken: set[str]) -> str:
     return name
 
 
-def detect_videos(paths: Sequence[Path], detector: Detector | str = "mediapipe", progress: bool | None = None
-                  ) -> tuple[list[Track], list[VideoInfo]]:
+def detect_videos(paths: Sequence[Path], detector: Detector | str = "mediapipe", progress: bool | None = None,
+                  fix_swaps: bool = True) -> tuple[list[Track], list[VideoInfo]]:
     """Probe every video first (so a bad file fails before any detection), then detect each with
     a progress bar per video (shown when stderr is a terminal, or when ``progress`` is True).
+    ``fix_swaps`` is passed to a detector given by name (:func:`flex2anim.video.detect.make_detector`).
 
     Raises:
         InputError: for a file that is not a video, or a video without a detected person.
     """
     infos = [probe_video(path) for path in paths]
     if isinstance(detector, str):
-        detector = make_detector(detector)
+        detector = make_detector(detector, fix_swaps=fix_swaps)
     from tqdm import tqdm
 
     show = sys.stderr.isatty() if progress is None else progress
