@@ -8,9 +8,14 @@ its figures).
 2. Detection speed: decoding + MediaPipe Pose per video (frames/s, wall and CPU).
 3. Agreement with the demo's OpenPose detections (``pose-associated/``, BODY_25B) on the joints
    both have: median and 90th percentile pixel distance per joint and per camera; and the frames
-   where the two disagree on left/right (the distance shrinks with one side's labels swapped).
-4. Synchronisation: the demo's keypoints (OpenPose, and these detections) cut at 0/7/13/22
-   frames, cam03 also resampled 60 -> 30 fps; the error of every recovered offset, in frames.
+   where the two disagree on left/right (the distance shrinks with one side's labels swapped);
+   for MediaPipe's raw output and after its left/right swaps are undone
+   (``flex2anim.keypoints.swaps``, what ``detect`` and ``run`` do by default).
+4. Synchronisation: the demo's keypoints (OpenPose, and these detections, raw and with the swaps
+   undone) cut at 0/7/13/22 frames, cam03 also resampled 60 -> 30 fps; the error of every
+   recovered offset, in frames; the same over more cut sets; and how far MediaPipe's detections
+   trail OpenPose's in time in each camera (a per-view detector delay auto sync cannot tell from
+   a time offset).
 5. Whole process: ``flex2anim run cam01..04.mp4 -o clip.bvh`` timed (start-up, decoding,
    detection, reconstruction, BVH), with the default refinement and with ``--no-refine``.
 6. Accuracy against Pose2Sim's triangulation (PA-MPJPE on the 12 limb joints, as
@@ -43,9 +48,10 @@ from flex2anim.evaluation.pose2sim import (  # noqa: E402
     CALIBRATION_FROM_TRC, LIMB_JOINTS, demo_folder, flex_limb_points, read_calibration, read_trc,
 )
 from flex2anim.keypoints import load_keypoints  # noqa: E402
-from flex2anim.keypoints.layouts import LAYOUTS  # noqa: E402
+from flex2anim.keypoints.layouts import LAYOUTS, mirror_indices  # noqa: E402
 from flex2anim.keypoints.mapping import keypoints_to_input_joints  # noqa: E402
-from flex2anim.sync import Track, estimate_offsets  # noqa: E402
+from flex2anim.keypoints.swaps import fix_left_right_swaps  # noqa: E402
+from flex2anim.sync import Track, estimate_offsets, resample  # noqa: E402
 from flex2anim.video.decode import probe_video, read_frame_at, read_frames  # noqa: E402
 from flex2anim.video.detect import MediaPipePose  # noqa: E402
 
@@ -77,15 +83,46 @@ def spread(values: np.ndarray) -> tuple[float, float]:
     return (float(np.median(values)), float(np.percentile(values, 90))) if len(values) else (np.nan, np.nan)
 
 
-def cut_tracks(views: list[tuple[str, np.ndarray, int, int]]) -> list[Track]:
-    length = 100 - max(CUTS)
+def frame_span(mask: np.ndarray) -> str:
+    """``"29 (41-73)"``: how many frames a ``(T,)`` mask holds and the first and last."""
+    index = np.nonzero(mask)[0]
+    return f"{len(index)}" + (f" ({index.min()}-{index.max()})" if len(index) else "")
+
+
+def cut_tracks(views: list[tuple[str, np.ndarray, int, int]], cuts: tuple[int, ...] = CUTS, halve: bool = True) -> list[Track]:
+    """The 60 fps views cut at ``cuts`` frames to one length; with ``halve`` view 2 resampled to 30 fps."""
+    length = 100 - max(cuts)
     tracks = []
     for k, (name, kp, w, h) in enumerate(views):
-        if k == 2:
-            tracks.append(Track(name, kp[CUTS[k]::2][: length // 2], 30.0, w, h))
+        if k == 2 and halve:
+            tracks.append(Track(name, kp[cuts[k]::2][: length // 2], 30.0, w, h))
         else:
-            tracks.append(Track(name, kp[CUTS[k]:CUTS[k] + length], 60.0, w, h))
+            tracks.append(Track(name, kp[cuts[k]:cuts[k] + length], 60.0, w, h))
     return tracks
+
+
+def detector_delay(ours: np.ndarray, theirs: np.ndarray, fps: float) -> tuple[float, float]:
+    """``(delay, residual)``: the shift ``d`` (frames, 0.05 steps within +-3) for which ``(T, 19, 3)``
+    input joints ``ours[t]`` best match ``theirs`` at ``t - d`` (each joint's mean difference removed:
+    the detectors place joints differently), and the median remaining distance (pixels)."""
+    t = np.arange(10, len(ours) - 10)
+    best = (0.0, np.inf)
+    for shift in np.linspace(-3, 3, 121):
+        other = resample(theirs, fps, (t - shift) / fps)
+        both = (ours[t, :, 2] > 0) & (other[..., 2] > 0)
+        gap = np.where(both[..., None], ours[t, :, :2] - other[..., :2], np.nan)
+        residual = float(np.nanmedian(np.linalg.norm(gap - np.nanmean(gap, axis=0), axis=-1)))
+        if residual < best[1]:
+            best = (float(shift), residual)
+    return best
+
+
+def cut_sets(count: int, seed: int = 0) -> list[tuple[tuple[int, ...], bool]]:
+    """``(cuts, halve)``: the 0/7/13/22 cut with and without the 30 fps view, then ``count`` seeded
+    random cuts (0 for view 0, 0-24 frames for the others; the 30 fps view one time in two)."""
+    rng = np.random.default_rng(seed)
+    random = [((0, *map(int, rng.integers(0, 25, 3))), bool(rng.integers(0, 2))) for _ in range(count)]
+    return [(CUTS, True), (CUTS, False), *random]
 
 
 def main() -> None:
@@ -110,51 +147,79 @@ def main() -> None:
               f"= {view.width}x{view.height} scaled by {1 / scale:.4f} -> {view.height / scale:.1f} rows")
 
     print("\n2. detection speed (decode + MediaPipe Pose, model complexity 1)")
-    detector = MediaPipePose()
-    detections = {}
+    detector = MediaPipePose(fix_swaps=False)
+    raw = {}
     for name, path in zip(CAMERAS, videos):
         info = probe_video(path)
         wall, cpu = time.perf_counter(), time.process_time()
-        detections[name] = detector.detect(read_frames(info), info.width, info.height)
+        raw[name] = detector.detect(read_frames(info), info.width, info.height)
         wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
         print(f"  {name} {info.width}x{info.height}: {info.frame_count / wall:.1f} frames/s wall, "
               f"{info.frame_count / cpu:.1f} frames/s per CPU second (target >= 20)")
+
+    fixes = {name: fix_left_right_swaps(raw[name], "mediapipe33") for name in CAMERAS}
+    detections = {name: fix.keypoints for name, fix in fixes.items()}
+    seconds = time.perf_counter()
+    for name in CAMERAS:
+        fix_left_right_swaps(raw[name], "mediapipe33")
+    seconds = time.perf_counter() - seconds
+    print(f"  left/right swaps undone in {', '.join(f'{n} {frame_span(fixes[n].swapped)}' for n in CAMERAS)}; "
+          f"{1000 * seconds / len(CAMERAS):.1f} ms per 100-frame view")
 
     print("\n3. distance to OpenPose pose-associated, pixels of the 1088x1920 frames: median / 90th percentile")
     common = [n for n in LAYOUTS["body25b"] if n in LAYOUTS["mediapipe33"]]
     op_index = [LAYOUTS["body25b"].index(n) for n in common]
     mp_index = [LAYOUTS["mediapipe33"].index(n) for n in common]
-    swapped = [LAYOUTS["mediapipe33"].index(n.replace("left_", "#").replace("right_", "left_").replace("#", "right_"))
-               for n in common]
-    table = {}
-    for name, view in zip(CAMERAS, openpose.views):
-        ours = to_openpose_pixels(detections[name], *mapping[name])
-        theirs = view.keypoints[:, op_index]
-        both = (ours[:, mp_index, 2] > 0) & (theirs[..., 2] > 0)
-        gaps = np.linalg.norm(ours[:, mp_index, :2] - theirs[..., :2], axis=-1)
-        gaps_swapped = np.linalg.norm(ours[:, swapped, :2] - theirs[..., :2], axis=-1)
-        table[name] = [spread(gaps[both[:, j], j]) for j in range(len(common))]
-        frame_gap = np.array([np.median(g[b]) if b.any() else np.nan for g, b in zip(gaps, both)])
-        frame_swapped = np.array([np.median(g[b]) if b.any() else np.nan for g, b in zip(gaps_swapped, both)])
-        flips = np.nonzero(frame_swapped < 0.5 * frame_gap)[0]
-        table[name].append(spread(gaps[both]))
-        print(f"  {name}: all joints {table[name][-1][0]:.1f} / {table[name][-1][1]:.1f} px; frames with left/right "
-              f"swapped between the detectors: {len(flips)}" + (f" ({flips.min()}-{flips.max()})" if len(flips) else ""))
-    print("\n| joint | " + " | ".join(CAMERAS) + " |")
-    print("|---|" + "---|" * len(CAMERAS))
-    for j, joint in enumerate(common + ["all"]):
-        print(f"| {joint} | " + " | ".join(f"{table[c][j][0]:.1f} / {table[c][j][1]:.1f}" for c in CAMERAS) + " |")
+    swapped = list(mirror_indices("mediapipe33")[mp_index])
+    for label, keypoints in (("MediaPipe as it is", raw), ("MediaPipe, left/right swaps undone", detections)):
+        print(f"  {label}:")
+        table = {}
+        for name, view in zip(CAMERAS, openpose.views):
+            ours = to_openpose_pixels(keypoints[name], *mapping[name])
+            theirs = view.keypoints[:, op_index]
+            both = (ours[:, mp_index, 2] > 0) & (theirs[..., 2] > 0)
+            gaps = np.linalg.norm(ours[:, mp_index, :2] - theirs[..., :2], axis=-1)
+            gaps_swapped = np.linalg.norm(ours[:, swapped, :2] - theirs[..., :2], axis=-1)
+            table[name] = [spread(gaps[both[:, j], j]) for j in range(len(common))]
+            frame_gap = np.array([np.median(g[b]) if b.any() else np.nan for g, b in zip(gaps, both)])
+            frame_swapped = np.array([np.median(g[b]) if b.any() else np.nan for g, b in zip(gaps_swapped, both)])
+            flips = frame_swapped < 0.5 * frame_gap
+            table[name].append(spread(gaps[both]))
+            print(f"    {name}: all joints {table[name][-1][0]:.1f} / {table[name][-1][1]:.1f} px; frames with left/right "
+                  f"swapped between the detectors: {frame_span(flips)}")
+        print("\n| joint | " + " | ".join(CAMERAS) + " |")
+        print("|---|" + "---|" * len(CAMERAS))
+        for j, joint in enumerate(common + ["all"]):
+            print(f"| {joint} | " + " | ".join(f"{table[c][j][0]:.1f} / {table[c][j][1]:.1f}" for c in CAMERAS) + " |")
+        print()
 
     print(f"\n4. synchronisation: views cut at {CUTS} frames, cam03 resampled 60 -> 30 fps; error of the offsets (frames)")
-    for label, views, layout in (
+    sources = (
         ("OpenPose", [(v.name, v.keypoints, v.width, v.height) for v in openpose.views], "body25b"),
-        ("MediaPipe", [(c, detections[c], 1088, 1920) for c in CAMERAS], "mediapipe33"),
-    ):
+        ("MediaPipe as it is", [(c, raw[c], probe_video(p).width, 1920) for c, p in zip(CAMERAS, videos)], "mediapipe33"),
+        ("MediaPipe, swaps undone", [(c, detections[c], probe_video(p).width, 1920) for c, p in zip(CAMERAS, videos)],
+         "mediapipe33"),
+    )
+    for label, views, layout in sources:
         offsets, confidence, fps = estimate_offsets(cut_tracks(views), layout)
         errors = offsets * fps - np.array(CUTS)
         print(f"  {label}: found {', '.join(f'{o * fps:+.1f}' for o in offsets)}; errors "
               f"{', '.join(f'{e:+.1f}' for e in errors)}; confidence {', '.join(f'{c:.2f}' for c in confidence)}; "
               f"{'all within 1 frame' if np.all(np.abs(errors) <= 1) else 'NOT all within 1 frame'}")
+    sets = cut_sets(10)
+    print(f"  {len(sets)} cut sets ({CUTS} with and without the 30 fps view, then 10 seeded random ones, "
+          "cuts 0-24 frames, cam03 at 30 fps one time in two): the largest error of each set (frames)")
+    for label, views, layout in sources:
+        worst = []
+        for cuts, halve in sets:
+            offsets, _, fps = estimate_offsets(cut_tracks(views, cuts, halve), layout)
+            worst.append(float(np.max(np.abs(offsets * fps - np.array(cuts)))))
+        print(f"  {label}: {' '.join(f'{w:.1f}' for w in worst)}; {sum(w <= 1 for w in worst)} of {len(sets)} sets "
+              f"all within 1 frame, largest error {max(worst):.1f}")
+    delays = [detector_delay(keypoints_to_input_joints(to_openpose_pixels(detections[c], *mapping[c]), "mediapipe33"),
+                             keypoints_to_input_joints(v.keypoints, "body25b"), openpose.fps) for c, v in zip(CAMERAS, openpose.views)]
+    print("  MediaPipe (swaps undone) trails OpenPose in the same camera by: "
+          + ", ".join(f"{c} {d:+.2f} frames ({r:.1f} px left)" for c, (d, r) in zip(CAMERAS, delays)))
 
     if not args.skip_run:
         print("\n5. whole process: flex2anim run cam01.mp4 cam02.mp4 cam03.mp4 cam04.mp4 -o clip.bvh [--no-refine]")
@@ -181,7 +246,9 @@ def main() -> None:
     for label, joints, sizes in (
         ("OpenPose pose-associated", np.stack([keypoints_to_input_joints(v.keypoints, "body25b") for v in openpose.views]),
          [(v.width, v.height) for v in openpose.views]),
-        ("MediaPipe on the videos", np.stack([keypoints_to_input_joints(detections[c], "mediapipe33") for c in CAMERAS]),
+        ("MediaPipe on the videos, swaps undone", np.stack([keypoints_to_input_joints(detections[c], "mediapipe33")
+                                                            for c in CAMERAS]), [probe_video(p).width for p in videos]),
+        ("MediaPipe on the videos, as it is", np.stack([keypoints_to_input_joints(raw[c], "mediapipe33") for c in CAMERAS]),
          [probe_video(p).width for p in videos]),
     ):
         if label.startswith("MediaPipe"):
@@ -189,7 +256,7 @@ def main() -> None:
         frames = min(joints.shape[1], len(reference))
         widths = np.array([s[0] for s in sizes], dtype=float)
         heights = np.array([s[1] for s in sizes], dtype=float)
-        pred = flex_limb_points(model, joints[:, :frames], widths, heights)
+        pred = flex_limb_points(model, joints[:, :frames], widths, heights, openpose.fps)
         ref_cam = calibration.to_camera(reference[:frames])[: len(joints)]
         print(f"  {label}: {metrics.pa_mpjpe(pred, ref_cam):.1f} mm ({frames} frames)")
 

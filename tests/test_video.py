@@ -93,21 +93,72 @@ def test_subject_is_the_associated_person_in_every_frame(detections, associated)
                     assert gap < np.linalg.norm(mine[0] - other[0]), f"{name} frame {t}: nearer a bystander"
 
 
+def _left_right_disagreements(ours: np.ndarray, theirs: np.ndarray) -> np.ndarray:
+    """Frames in which MediaPipe ``(T, 33, 3)`` and OpenPose BODY_25B ``(T, 25, 3)`` keypoints (the
+    same pixels) disagree on left and right: the median distance over the joints both have more
+    than halves with MediaPipe's sides exchanged."""
+    from flex2anim.keypoints.layouts import LAYOUTS, mirror_indices
+
+    common = [n for n in LAYOUTS["body25b"] if n in LAYOUTS["mediapipe33"]]
+    mine = [LAYOUTS["mediapipe33"].index(n) for n in common]
+    other = theirs[:, [LAYOUTS["body25b"].index(n) for n in common]]
+    both = (ours[:, mine, 2] > 0) & (other[..., 2] > 0)
+    flips = []
+    for t in range(len(ours)):
+        kept = np.linalg.norm(ours[t, mine, :2] - other[t, :, :2], axis=-1)[both[t]]
+        swapped = np.linalg.norm(ours[t, mirror_indices("mediapipe33")[mine], :2] - other[t, :, :2], axis=-1)[both[t]]
+        flips.append(bool(both[t].any()) and np.median(swapped) < 0.5 * np.median(kept))
+    return np.nonzero(flips)[0]
+
+
+def test_left_right_swaps_are_undone_on_the_demo(detections, associated) -> None:
+    """MediaPipe swaps left and right on cam02 (frames 41-73 without the correction); the
+    detections as ``detect`` gives them agree with OpenPose's sides in every frame of every camera."""
+    from flex2anim.keypoints.swaps import fix_left_right_swaps
+
+    for k, name in enumerate(CAMERAS):
+        ours = _scale_to_openpose(detections[name], 1088 if name in ("cam03", "cam04") else 1080)
+        flips = _left_right_disagreements(ours, associated.views[k].keypoints)
+        assert len(flips) == 0, f"{name}: left and right disagree with OpenPose in frames {list(flips)}"
+        assert not fix_left_right_swaps(detections[name], "mediapipe33").swapped.any(), name
+
+
+def _cut_tracks(views: list[tuple[str, np.ndarray, int, int]], cuts: tuple[int, ...], length: int) -> list[Track]:
+    """The views cut at ``cuts`` frames to ``length`` frames of 60 fps, view 2 resampled to 30 fps."""
+    tracks = []
+    for k, (name, kp, width, height) in enumerate(views):
+        if k == 2:
+            tracks.append(Track(name, kp[cuts[k]::2][: length // 2], 30.0, width, height))
+        else:
+            tracks.append(Track(name, kp[cuts[k]:cuts[k] + length], 60.0, width, height))
+    return tracks
+
+
 def test_sync_recovers_cut_offsets_on_real_keypoints(associated) -> None:
     """OpenPose keypoints of the demo cut at 0/7/13/22 frames, cam03 also resampled 60 -> 30 fps."""
     cuts, length = (0, 7, 13, 22), 78
-    tracks = []
-    for k, view in enumerate(associated.views):
-        kp = view.keypoints
-        if k == 2:
-            tracks.append(Track(view.name, kp[cuts[k]::2][: length // 2], 30.0, view.width, view.height))
-        else:
-            tracks.append(Track(view.name, kp[cuts[k]:cuts[k] + length], 60.0, view.width, view.height))
-    result = synchronise(tracks, associated.layout, "auto")
+    views = [(v.name, v.keypoints, v.width, v.height) for v in associated.views]
+    result = synchronise(_cut_tracks(views, cuts, length), associated.layout, "auto")
     found = np.array(result.offsets) * 60.0
     assert np.all(np.abs(found - np.array(cuts)) <= 1.0), found
     assert result.fps == 60.0 and result.clip.num_views == 4
     assert result.clip.num_frames < length
+
+
+#: How far (frames at 60 fps) auto sync may be off on MediaPipe's own detections of the demo: not
+#: the +-1 frame of OpenPose's (docs/video.md#synchronisation says why; the swaps left in, cam02
+#: comes out 3 frames off).
+MEDIAPIPE_SYNC_TOLERANCE = 1.5
+
+
+@pytest.mark.parametrize("cuts", [(0, 7, 13, 22), (0, 21, 15, 12), (0, 2, 7, 12)])
+def test_sync_on_mediapipe_detections(detections, cuts) -> None:
+    """MediaPipe's detections (swaps undone) of the four demo videos cut at known offsets, cam03
+    resampled 60 -> 30 fps: every offset comes back within :data:`MEDIAPIPE_SYNC_TOLERANCE`."""
+    views = [(name, detections[name], 1080 if name in ("cam01", "cam02") else 1088, 1920) for name in CAMERAS]
+    result = synchronise(_cut_tracks(views, cuts, 100 - max(cuts)), "mediapipe33", "auto")
+    errors = np.array(result.offsets) * 60.0 - np.array(cuts)
+    assert np.all(np.abs(errors) <= MEDIAPIPE_SYNC_TOLERANCE), errors
 
 
 def test_sync_given_offsets_and_frames_suffix(associated) -> None:
