@@ -70,7 +70,9 @@ def _bad_inputs(tmp: Path) -> dict[str, tuple[list[str], str, str]]:
     openpose = tmp / "cam01_json"
     openpose.mkdir()
     _write(openpose / "cam01.0000.json", {"people": [{"pose_keypoints_2d": [1.0, 2.0, 0.5] * 25}]})
-    _write(tmp / "fps60.json", _clip(fps=60.0))
+    landmarks = json.loads((FIXTURES / "mediapipe_pose.json").read_text())
+    _write(tmp / "mediapipe25.json", landmarks)
+    _write(tmp / "mediapipe50.json", {**landmarks, "fps": 50})
     return {
         "malformed": ([str(_write(tmp / "broken.json", '{"format": "flex2anim.keypoints", '))], "broken.json", "malformed JSON"),
         "unknown layout": ([str(_write(tmp / "layout.json", _clip(layout="coco99")))], "layout.json", "unknown layout"),
@@ -82,7 +84,8 @@ def _bad_inputs(tmp: Path) -> dict[str, tuple[list[str], str, str]]:
         "no frames": ([str(_write(tmp / "zero.json", _clip(frames=0)))], "zero.json", "no frames"),
         "all missing": ([str(_write(tmp / "missing.json", missing))], "missing.json", "missing"),
         "frame counts": ([str(_write(tmp / "uneven.json", uneven))], "uneven.json", "frames"),
-        "fps differ": ([str(_write(tmp / "fps30.json", _clip())), str(tmp / "fps60.json")], "fps30.json", "different fps"),
+        "fps differ, frame-numbered": ([str(tmp / "mediapipe25.json"), str(tmp / "mediapipe50.json")], "mediapipe25.json",
+                                       "different fps"),
         "nine views": ([str(_write(tmp / "nine.json", nine))], "nine.json", "at most 8"),
         "far outside": ([str(_write(tmp / "far.json", far))], "far.json", "100 % of the keypoints lie outside"),
         "empty folder": ([str(tmp / "empty_dir")], "empty_dir", "empty folder"),

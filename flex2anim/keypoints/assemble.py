@@ -2,7 +2,8 @@
 
 Readers return :class:`RawView` objects (one person per frame already chosen); this module
 settles what the files leave open: the layout (from the keypoint count), the common timeline
-(aligned on frame numbers where the format has them), the frame rate and the image sizes.
+(aligned on frame numbers where the format has them; views of different frame rates brought to
+the highest), the frame rate and the image sizes.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import numpy as np
 from flex2anim.errors import InputError
 from flex2anim.keypoints.clip import MAX_IMAGE_SIDE, KeypointClip, View, check_onscreen, clean_keypoints, validate_clip
 from flex2anim.keypoints.layouts import LAYOUT_BY_COUNT, LAYOUTS, guess_body25_variant, is_prefix_layout
+from flex2anim.resample import rate_positions, resample_keypoints
 
 DEFAULT_FPS = 30.0
 #: Longest clip in frames, and how far the views' frame numbers may spread beyond their frame
@@ -78,7 +80,9 @@ def assemble_clip(
     ``layout``, ``fps``, ``width``/``height`` and ``view_names`` override what the inputs say
     (``layout`` may also name the first keypoints of the input's layout: ``coco17`` of
     ``wholebody133``). Views with frame numbers are padded (missing frames, ``c = 0``) to the
-    union of their frame ranges; views without must have equal frame counts. Then, per view:
+    union of their frame ranges; views without must have equal frame counts, unless their frame
+    rates differ: then they start together and are brought to the highest rate
+    (:func:`to_one_rate`). Then, per view:
     coordinates normalised to ``[0, 1]`` are scaled to the image size (an error when it is
     unknown); an unknown image size is estimated (:func:`estimate_image_size`); off-screen
     keypoints (:func:`flex2anim.keypoints.clip.offscreen`) are marked missing; a view without
@@ -94,12 +98,15 @@ def assemble_clip(
     if width is not None and not (0 < width <= MAX_IMAGE_SIDE and 0 < height <= MAX_IMAGE_SIDE):
         raise InputError(f"--width and --height must be 1 to {MAX_IMAGE_SIDE} pixels, got {width}x{height}", where)
     chosen_layout, raws = _resolve_layout(raws, layout)
+    numbered = any(raw.frames is not None for raw in raws)
     raws = _align_frames(raws)
     notes: list[str] = []
     for raw in raws:
         notes.extend(raw.notes)
     warnings: list[str] = []
-    clip_fps = _resolve_fps(raws, fps, notes, warnings)
+    clip_fps = _resolve_fps(raws, fps, notes, warnings, numbered)
+    if fps is None:
+        raws = to_one_rate(raws, clip_fps, warnings)
     if view_names is not None:
         if len(view_names) != len(raws):
             raise InputError(f"{len(view_names)} view names given for {len(raws)} views", where)
@@ -218,22 +225,44 @@ def _align_frames(raws: Sequence[RawView]) -> list[RawView]:
     return out
 
 
-def _resolve_fps(raws: Sequence[RawView], fps: float | None, notes: list[str], warnings: list[str]) -> float:
+def _resolve_fps(raws: Sequence[RawView], fps: float | None, notes: list[str], warnings: list[str], numbered: bool) -> float:
+    """``--fps``, else the highest of the views' rates (frame-numbered views must share one), else the default."""
     if fps is not None:
         if not np.isfinite(fps) or fps <= 0:
             raise InputError(f"--fps must be positive, got {fps}", raws[0].path)
         return float(fps)
     found = {raw.fps for raw in raws if raw.fps is not None}
-    if len(found) > 1:
+    if len(found) > 1 and numbered:
         listing = ", ".join(f"{raw.path.name} {raw.name} {raw.fps:g}" for raw in raws if raw.fps is not None)
-        raise InputError(f"views have different fps ({listing})", raws[0].path)
+        raise InputError(f"views have different fps ({listing}): frame-numbered views must share one rate "
+                         "(pass --fps if they do)", raws[0].path)
     if found:
-        return float(found.pop())
+        return float(max(found))
     warnings.append(
         f"fps unknown, assumed {DEFAULT_FPS:g}: the motion plays at the wrong speed unless the videos ran at "
         f"{DEFAULT_FPS:g} fps (pass --fps)"
     )
     return DEFAULT_FPS
+
+
+def to_one_rate(raws: Sequence[RawView], fps: float, warnings: list[str]) -> list[RawView]:
+    """Views whose own rate differs from ``fps`` resampled to it, linear in time
+    (:func:`flex2anim.resample.resample_keypoints`; frame ``i`` of every view at ``i / rate``
+    seconds: they start together), then every view cut to the frames all of them cover (one
+    ``warnings`` line each). Views without a rate are taken to be at ``fps``. Unchanged when no
+    rate differs."""
+    slower = [raw for raw in raws if raw.fps is not None and raw.fps != fps and len(raw.keypoints)]
+    if not slower:
+        return list(raws)
+    out = [replace(raw, keypoints=resample_keypoints(raw.keypoints[None], rate_positions(len(raw.keypoints), raw.fps, fps))[0],
+                   fps=fps) if any(raw is other for other in slower) else raw for raw in raws]
+    warnings.append(f"views brought to {fps:g} fps (linear in time): " + ", ".join(f"{raw.name} from {raw.fps:g} fps" for raw in slower))
+    frames = min(len(raw.keypoints) for raw in out)
+    cut = [(raw.name, len(raw.keypoints) - frames) for raw in out if len(raw.keypoints) > frames]
+    if cut:
+        warnings.append(f"views cut to the {frames} frames ({frames / fps:.2f} s) they all cover: "
+                        + ", ".join(f"{name} lost {count}" for name, count in cut))
+    return [replace(raw, keypoints=raw.keypoints[:frames]) for raw in out]
 
 
 def estimate_image_size(keypoints: np.ndarray) -> tuple[int, int]:

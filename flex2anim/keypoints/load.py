@@ -20,7 +20,7 @@ from flex2anim.keypoints import alphapose, coco, mediapipe, mmpose
 from flex2anim.keypoints.assemble import RawView, assemble_clip
 from flex2anim.keypoints.clip import KeypointClip
 from flex2anim.keypoints.openpose import find_camera_folders, is_openpose_frame, read_camera_folder, read_frame_file
-from flex2anim.keypoints.project_json import is_project_json, load_json, read_project_json
+from flex2anim.keypoints.project_json import is_project_json, load_json, read_project_views
 
 
 def load_keypoints(
@@ -84,14 +84,7 @@ def read_json_views(
 ) -> list[RawView]:
     """Dispatch parsed JSON on its structure."""
     if is_project_json(data):
-        clip = read_project_json(path, data)
-        return [
-            RawView(
-                view.name, view.keypoints, path, layout=clip.layout, width=view.width, height=view.height,
-                fps=clip.fps, size_estimated=view.size_estimated,
-            )
-            for view in clip.views
-        ]
+        return read_project_views(path, data)
     if is_openpose_frame(data):
         return [read_frame_file(path, width, height)]
     if coco.is_coco_annotations(data):

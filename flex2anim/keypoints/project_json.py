@@ -9,6 +9,12 @@
 Pixels, origin at the top-left corner, y down; ``c`` in ``[0, 1]``. A missing joint is ``null``,
 ``[null, null, 0]`` or any triple with ``c = 0`` (or ``c = null``). 1 to 8 views of equal length.
 An optional view key ``"size_estimated": true`` records that the image size was guessed.
+
+An optional view key ``"fps"`` gives that view its own frame rate (frames per second; the file's
+``"fps"`` is the rate of the views without one). Views of different rates start together (frame
+``i`` of a view at ``i / fps`` seconds) and are brought to the highest rate when read
+(:func:`flex2anim.keypoints.assemble.assemble_clip`), before any synchronisation; their frame
+counts may then differ.
 """
 
 from __future__ import annotations
@@ -21,7 +27,8 @@ import numpy as np
 
 from flex2anim.atomic import atomic_write
 from flex2anim.errors import InputError
-from flex2anim.keypoints.clip import KeypointClip, View, clean_keypoints, finite_number, validate_clip
+from flex2anim.keypoints.assemble import RawView, assemble_clip
+from flex2anim.keypoints.clip import KeypointClip, clean_keypoints, finite_number, validate_clip
 from flex2anim.keypoints.layouts import LAYOUTS
 
 FORMAT = "flex2anim.keypoints"
@@ -34,8 +41,16 @@ def is_project_json(data: Any) -> bool:
 
 
 def read_project_json(path: str | Path, data: Any | None = None) -> KeypointClip:
-    """Read a project keypoint file (``data``: its already parsed content, optional)."""
+    """Read a project keypoint file (``data``: its already parsed content, optional) into one
+    validated clip at one frame rate (:func:`read_project_views`, then
+    :func:`flex2anim.keypoints.assemble.assemble_clip`)."""
     path = Path(path)
+    return assemble_clip(read_project_views(path, data), source=str(path))
+
+
+def read_project_views(path: Path, data: Any | None = None) -> list[RawView]:
+    """The views of a project keypoint file as they are, each with its frame rate (its own
+    ``"fps"``, else the file's); :class:`InputError` naming the problem."""
     if data is None:
         data = load_json(path)
     if not is_project_json(data):
@@ -49,16 +64,17 @@ def read_project_json(path: str | Path, data: Any | None = None) -> KeypointClip
     views_data = data.get("views")
     if not isinstance(views_data, list) or not views_data:
         raise InputError('"views" must be a non-empty list', path)
-    views = tuple(_read_view(item, i, len(LAYOUTS[layout]), path) for i, item in enumerate(views_data))
-    return validate_clip(KeypointClip(fps=fps, layout=layout, views=views, source=str(path)), path)
+    return [_read_view(item, i, layout, fps, path) for i, item in enumerate(views_data)]
 
 
-def _read_view(item: Any, index: int, count: int, path: Path) -> View:
+def _read_view(item: Any, index: int, layout: str, fps: float, path: Path) -> RawView:
     if not isinstance(item, dict):
         raise InputError(f"view {index} must be an object", path)
+    count = len(LAYOUTS[layout])
     name = str(item.get("name", f"view{index}"))
     width = _number(item.get("width"), f"view {name!r} width", path)
     height = _number(item.get("height"), f"view {name!r} height", path)
+    own_fps = _number(item["fps"], f"view {name!r} fps", path) if "fps" in item else fps
     frames = item.get("keypoints")
     if not isinstance(frames, list):
         raise InputError(f"view {name!r}: \"keypoints\" must be a list of frames", path)
@@ -69,9 +85,9 @@ def _read_view(item: Any, index: int, count: int, path: Path) -> View:
             raise InputError(f"view {name!r} frame {t}: {got} joints, the layout has {count}", path)
         for j, joint in enumerate(frame):
             keypoints[t, j] = _joint(joint, name, t, j, path)
-    return View(
-        name=name, width=int(round(width)), height=int(round(height)),
-        keypoints=clean_keypoints(keypoints), size_estimated=bool(item.get("size_estimated", False)),
+    return RawView(
+        name, clean_keypoints(keypoints), path, layout=layout, width=int(round(width)), height=int(round(height)),
+        fps=own_fps, size_estimated=bool(item.get("size_estimated", False)),
     )
 
 
