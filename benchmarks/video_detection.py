@@ -51,7 +51,8 @@ from flex2anim.keypoints import load_keypoints  # noqa: E402
 from flex2anim.keypoints.layouts import LAYOUTS, mirror_indices  # noqa: E402
 from flex2anim.keypoints.mapping import keypoints_to_input_joints  # noqa: E402
 from flex2anim.keypoints.swaps import fix_left_right_swaps  # noqa: E402
-from flex2anim.sync import Track, estimate_offsets, resample  # noqa: E402
+from flex2anim.resample import resample_at_times  # noqa: E402
+from flex2anim.sync import Track, estimate_offsets  # noqa: E402
 from flex2anim.video.decode import probe_video, read_frame_at, read_frames  # noqa: E402
 from flex2anim.video.detect import MediaPipePose  # noqa: E402
 
@@ -108,7 +109,7 @@ def detector_delay(ours: np.ndarray, theirs: np.ndarray, fps: float) -> tuple[fl
     t = np.arange(10, len(ours) - 10)
     best = (0.0, np.inf)
     for shift in np.linspace(-3, 3, 121):
-        other = resample(theirs, fps, (t - shift) / fps)
+        other = resample_at_times(theirs, fps, (t - shift) / fps)
         both = (ours[t, :, 2] > 0) & (other[..., 2] > 0)
         gap = np.where(both[..., None], ours[t, :, :2] - other[..., :2], np.nan)
         residual = float(np.nanmedian(np.linalg.norm(gap - np.nanmean(gap, axis=0), axis=-1)))

@@ -85,6 +85,20 @@ def resample_keypoints(keypoints: np.ndarray, positions: np.ndarray) -> np.ndarr
     return np.where(both[..., None], before * (1.0 - alpha) + after * alpha, nearest)
 
 
+def resample_at_times(keypoints: np.ndarray, fps: float, times: np.ndarray) -> np.ndarray:
+    """``(T, N, 3)`` pixel keypoints of one view at ``fps`` -> ``(len(times), N, 3)`` at ``times``
+    (seconds of the view's own clock, frame ``i`` at ``i / fps``): :func:`resample_keypoints`
+    between frames; a time before the first frame or after the last is missing (``0``)."""
+    position = np.asarray(times, dtype=np.float64) * fps
+    count = len(keypoints)
+    inside = (position >= -1e-9) & (position <= count - 1 + 1e-9)
+    if count == 0:
+        return np.zeros((len(position),) + keypoints.shape[1:])
+    out = resample_keypoints(np.asarray(keypoints, dtype=np.float64)[None], np.clip(position, 0.0, count - 1))[0]
+    out[~inside] = 0.0
+    return out
+
+
 def to_model_rate(keypoints: np.ndarray, fps: float, model_fps: float) -> tuple[np.ndarray, np.ndarray | None]:
     """``(K, T, N, 3)`` keypoints at ``fps`` to the model's rate.
 

@@ -1,8 +1,9 @@
 """Synchronising views recorded without a shared clock, from the 2D keypoints alone.
 
 Each view is a :class:`Track`: ``(T_k, N, 3)`` pixel keypoints at its own frame rate. The views
-are brought to one rate (the highest; lower ones are linearly interpolated in time), then for
-every pair of views the time lag that makes them one consistent multi-view recording is found:
+are brought to one rate (the highest; lower ones are linearly interpolated in time,
+:func:`flex2anim.resample.resample_at_times`), then for every pair of views the time lag that
+makes them one consistent multi-view recording is found:
 
 * the joints compared are the model's 19 input joints (:func:`flex2anim.keypoints.mapping.to_input_joints`),
   the same body points for every detector's layout (a face-heavy layout does not dominate);
@@ -36,6 +37,7 @@ import numpy as np
 from flex2anim.errors import InputError
 from flex2anim.keypoints.clip import KeypointClip, View, validate_clip
 from flex2anim.keypoints.mapping import keypoints_to_input_joints
+from flex2anim.resample import rate_positions, resample_at_times
 
 #: Lags are tried while two views overlap by at least this fraction of the shorter one.
 MIN_OVERLAP = 0.5
@@ -107,28 +109,6 @@ def check_lengths(tracks: Sequence[Track], source: str | None = None) -> None:
         raise InputError(f"views of wildly different lengths ({listing}): not one take? cut them to the same action", source)
 
 
-def resample(keypoints: np.ndarray, fps: float, times: np.ndarray) -> np.ndarray:
-    """``(len(times), N, 3)`` keypoints at ``times`` (seconds of the view's own clock).
-
-    Linear in time between the two neighbouring frames; ``c`` is the smaller of theirs, and a
-    time with either neighbour missing, or outside the view, is missing.
-    """
-    position = np.asarray(times, dtype=np.float64) * fps
-    low = np.floor(position + 1e-9).astype(int)
-    frac = np.clip(position - low, 0.0, 1.0)[:, None]
-    count = len(keypoints)
-    inside = (low >= 0) & (low <= count - 1) & (position <= count - 1 + 1e-9)
-    a = keypoints[np.clip(low, 0, count - 1)]
-    b = keypoints[np.clip(low + 1, 0, count - 1)]
-    out = np.empty((len(position),) + keypoints.shape[1:])
-    out[..., :2] = (1 - frac[..., None]) * a[..., :2] + frac[..., None] * b[..., :2]
-    exact = frac[:, 0] < 1e-9
-    conf = np.where(exact[:, None], a[..., 2], np.minimum(a[..., 2], b[..., 2]))
-    out[..., 2] = np.where(inside[:, None], conf, 0.0)
-    out[out[..., 2] <= 0] = 0.0
-    return out
-
-
 def _hartley(points: np.ndarray) -> np.ndarray:
     """``(3, 3)`` similarity moving ``(M, 2)`` points to their centroid, mean distance sqrt(2)."""
     centre = points.mean(axis=0)
@@ -196,7 +176,7 @@ def pair_lag(a: np.ndarray, b: np.ndarray) -> tuple[float, float, float]:
 def estimate_offsets(tracks: Sequence[Track], layout: str) -> tuple[np.ndarray, np.ndarray, float]:
     """``(offsets (K,) seconds, confidence (K,), common fps)`` of tracks in ``layout`` (module docstring)."""
     fps = max(t.fps for t in tracks)
-    signals = [resample(keypoints_to_input_joints(t.keypoints, layout), t.fps, np.arange(int(np.floor((len(t.keypoints) - 1) / t.fps * fps + 1e-6)) + 1) / fps)
+    signals = [resample_at_times(keypoints_to_input_joints(t.keypoints, layout), t.fps, rate_positions(len(t.keypoints), t.fps, fps) / t.fps)
                for t in tracks]
     count = len(tracks)
     rows, targets, weights = [], [], []
@@ -241,7 +221,7 @@ def align_tracks(tracks: Sequence[Track], offsets: Sequence[float], fps: float, 
         raise InputError(f"after synchronisation the views share only {max(end - start, 0.0):.2f} s (offsets "
                          f"{', '.join(f'{o:+.3f}' for o in offsets)} s)", source or None)
     times = start + np.arange(frames) / fps
-    views = tuple(View(t.name, t.width, t.height, resample(t.keypoints, t.fps, times - o)) for t, o in zip(tracks, offsets))
+    views = tuple(View(t.name, t.width, t.height, resample_at_times(t.keypoints, t.fps, times - o)) for t, o in zip(tracks, offsets))
     return validate_clip(KeypointClip(fps=fps, layout=layout, views=views, source=source)), start
 
 

@@ -12,6 +12,7 @@ from flex2anim.inference import RawPrediction, reconstruct_joints
 from flex2anim.resample import (
     interpolate_rotations,
     rate_positions,
+    resample_at_times,
     resample_keypoints,
     resample_outputs,
     to_model_rate,
@@ -42,6 +43,16 @@ def test_keypoints_interpolate_between_detections_and_keep_missing_ones() -> Non
     out = resample_keypoints(keypoints, np.array([0.5, 0.25, 1.75, 2.0]))
     np.testing.assert_allclose(out[0, :, 0], [[5.0, 10.0, 0.75], [2.5, 5.0, 0.875], [17.5, 35.0, 0.875], [20, 40, 1]])
     np.testing.assert_allclose(out[0, :, 1], [[0.0, 0.0, 0.0], [5.0, 5.0, 1.0], [7.0, 7.0, 1.0], [7, 7, 1]])
+
+
+def test_resampling_at_times_marks_times_outside_the_view_missing() -> None:
+    """One view at 10 fps: between its frames as :func:`resample_keypoints`, before its first frame
+    and after its last nothing."""
+    keypoints = np.zeros((3, 1, 3))
+    keypoints[:, 0] = [[0.0, 0.0, 1.0], [10.0, 20.0, 0.5], [20.0, 40.0, 1.0]]
+    out = resample_at_times(keypoints, 10.0, np.array([-0.05, 0.0, 0.05, 0.2, 0.2 + 1e-12, 0.21]))
+    np.testing.assert_allclose(out[:, 0], [[0, 0, 0], [0, 0, 1], [5, 10, 0.75], [20, 40, 1], [20, 40, 1], [0, 0, 0]])
+    assert resample_at_times(np.zeros((0, 1, 3)), 10.0, np.array([0.0])).shape == (1, 1, 3)
 
 
 def test_downsampling_by_two_picks_frames_and_the_round_trip_is_close() -> None:
