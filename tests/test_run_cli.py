@@ -334,3 +334,31 @@ def test_refinement_options_and_summary(tmp_path, capsys, standin):
     assert list(raw["rig"]) == ["", ""] and np.isnan(raw["reprojection_px"]).all()
     code, _, err = _run([str(clip), "-o", str(tmp_path / "c.npz"), "--rig", "static,wobbly"], capsys)
     assert code == 2 and "rig must be one of" in err and not (tmp_path / "c.npz").exists()
+
+
+def test_keypoints_out_and_detect_outputs_are_checked_like_the_others(
+    tmp_path: Path, standin: None, capsys: pytest.CaptureFixture
+) -> None:
+    """``--keypoints-out`` and ``detect -o`` go through the same output checks as ``-o``
+    (commands/output_paths): never an input, a folder, or a path under a file; nor one named twice."""
+    clip = _write(tmp_path / "walk.json", _clip_json(10))
+    for extra, words in (
+        (["--keypoints-out", str(clip)], "it would be overwritten"),
+        (["--keypoints-out", str(tmp_path / "walk.json.d" / ".." / "walk.json")], "it would be overwritten"),
+        (["--keypoints-out", str(tmp_path / "motion.json")], "named twice"),
+        (["--keypoints-out", str(clip / "k.json")], "is a file, not a folder"),
+    ):
+        code, stdout, stderr = _run([str(clip), "-o", str(tmp_path / "motion.json"), *extra], capsys)
+        _assert_refused(code, stdout, stderr, words)
+    (tmp_path / "folder.json").mkdir()
+    video = tmp_path / "cam01.mp4"
+    video.write_bytes(b"not looked at: the output is checked first")
+    for output, words in ((tmp_path / "folder.json", "the output is a folder"), (clip / "k.json", "is a file, not a folder")):
+        try:
+            main(["detect", str(video), "-o", str(output)])
+            code = 0
+        except SystemExit as exit_:
+            code = int(exit_.code or 0)
+        captured = capsys.readouterr()
+        _assert_refused(code, captured.out, captured.err, words)
+    assert _files(tmp_path) == {"walk.json", "folder.json", "cam01.mp4"}

@@ -23,14 +23,6 @@ def swap_fix_option():
                              "swaps are undone, see docs/video.md).")
 
 
-def check_outputs_free(paths: list[Path], inputs: list[Path]) -> None:
-    """Refuse to write over an input file."""
-    sources = {p.resolve() for p in inputs}
-    for path in paths:
-        if path.resolve() in sources:
-            raise InputError("the output would overwrite an input", path)
-
-
 @click.command()
 @click.argument("videos", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("-o", "--output", required=True, type=click.Path(path_type=Path), help="Project keypoint JSON to write.")
@@ -47,13 +39,14 @@ def detect(videos: tuple[Path, ...], output: Path, detector: str, sync_mode: str
     \b
       flex2anim detect cam01.mp4 cam02.mp4 -o clip.json
     """
+    from flex2anim.commands.output_paths import check_output_paths
     from flex2anim.keypoints import write_project_json
     from flex2anim.sync import describe, synchronise
     from flex2anim.video.tracks import detect_videos
 
     if output.suffix.lower() != ".json":
         raise InputError("the keypoint output must be a .json file", output)
-    check_outputs_free([output], list(videos))
+    check_output_paths([output], videos)
     tracks, _ = detect_videos(list(videos), detector, fix_swaps=not no_swap_fix)
     result = synchronise(tracks, "mediapipe33", sync_mode or "none", source=", ".join(map(str, videos)))
     if sync_mode not in (None, "none"):

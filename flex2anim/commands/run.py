@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Iterable
 import click
 
 from flex2anim.commands.output_paths import check_output_paths, sigterm_as_exit
-from flex2anim.commands.detect import check_outputs_free, swap_fix_option, sync_option
+from flex2anim.commands.detect import swap_fix_option, sync_option
 from flex2anim.errors import InputError
 
 if TYPE_CHECKING:
@@ -134,7 +134,9 @@ def load_clips(jobs: list[ClipJob], layout: str | None, fps: float | None, width
             raise InputError("--keypoints-out goes with -o (one clip)", keypoints_out)
         if keypoints_out.suffix.lower() != ".json":
             raise InputError("--keypoints-out must name a .json file", keypoints_out)
-        check_outputs_free([keypoints_out, *jobs[0].outputs], inputs)
+        if keypoints_out.resolve() in {p.resolve() for p in jobs[0].outputs}:
+            raise InputError("the same output file is named twice", keypoints_out)
+        check_output_paths([keypoints_out], inputs)
     if videos:
         if len(videos) != len(inputs) or len(jobs) != 1:
             raise InputError("videos form one clip: give only videos, with -o (not --out-dir)")
