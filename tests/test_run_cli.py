@@ -107,7 +107,8 @@ def test_many_clips_into_a_folder(tmp_path: Path, standin: None, capsys: pytest.
 
 @pytest.mark.parametrize(
     "problem",
-    ["malformed", "nan", "mismatched", "empty_folder", "output_extension", "reference_view", "too_many_views", "focal"],
+    ["malformed", "nan", "mismatched", "empty_folder", "output_extension", "reference_view", "too_many_views", "focal",
+     "swap_fix"],
 )
 def test_bad_inputs_exit_2_and_write_nothing(tmp_path: Path, standin: None, capsys: pytest.CaptureFixture, problem: str) -> None:
     good = _write(tmp_path / "good.json", _clip_json(20))
@@ -129,7 +130,8 @@ def test_bad_inputs_exit_2_and_write_nothing(tmp_path: Path, standin: None, caps
         _write(bad, _clip_json(5, tuple(f"c{i}" for i in range(9))))
     else:
         bad = good
-        extra = {"reference_view": ["--reference-view", "top"], "focal": ["--focal", "1,2,3"]}.get(problem, [])
+        extra = {"reference_view": ["--reference-view", "top"], "focal": ["--focal", "1,2,3"],
+                 "swap_fix": ["--no-swap-fix"]}.get(problem, [])
     out = tmp_path / "out"
     if problem == "output_extension":
         args = [str(good), "-o", str(out / "x.bvh"), "-o", str(out / "x.fbx")]
@@ -139,7 +141,8 @@ def test_bad_inputs_exit_2_and_write_nothing(tmp_path: Path, standin: None, caps
     code, stdout, stderr = _run(args, capsys)
     assert code == 2
     assert stderr.startswith("flex2anim: error: ") and len(stderr.strip().splitlines()) == 1
-    expected = {"reference_view": "reference view", "focal": "focal", "output_extension": ".fbx", "too_many_views": "9 views"}
+    expected = {"reference_view": "reference view", "focal": "focal", "output_extension": ".fbx", "too_many_views": "9 views",
+                "swap_fix": "--no-swap-fix is for videos"}
     assert expected.get(problem, "") in stderr
     assert not out.exists()
     assert stdout == ""
@@ -331,3 +334,31 @@ def test_refinement_options_and_summary(tmp_path, capsys, standin):
     assert list(raw["rig"]) == ["", ""] and np.isnan(raw["reprojection_px"]).all()
     code, _, err = _run([str(clip), "-o", str(tmp_path / "c.npz"), "--rig", "static,wobbly"], capsys)
     assert code == 2 and "rig must be one of" in err and not (tmp_path / "c.npz").exists()
+
+
+def test_keypoints_out_and_detect_outputs_are_checked_like_the_others(
+    tmp_path: Path, standin: None, capsys: pytest.CaptureFixture
+) -> None:
+    """``--keypoints-out`` and ``detect -o`` go through the same output checks as ``-o``
+    (commands/output_paths): never an input, a folder, or a path under a file; nor one named twice."""
+    clip = _write(tmp_path / "walk.json", _clip_json(10))
+    for extra, words in (
+        (["--keypoints-out", str(clip)], "it would be overwritten"),
+        (["--keypoints-out", str(tmp_path / "walk.json.d" / ".." / "walk.json")], "it would be overwritten"),
+        (["--keypoints-out", str(tmp_path / "motion.json")], "named twice"),
+        (["--keypoints-out", str(clip / "k.json")], "is a file, not a folder"),
+    ):
+        code, stdout, stderr = _run([str(clip), "-o", str(tmp_path / "motion.json"), *extra], capsys)
+        _assert_refused(code, stdout, stderr, words)
+    (tmp_path / "folder.json").mkdir()
+    video = tmp_path / "cam01.mp4"
+    video.write_bytes(b"not looked at: the output is checked first")
+    for output, words in ((tmp_path / "folder.json", "the output is a folder"), (clip / "k.json", "is a file, not a folder")):
+        try:
+            main(["detect", str(video), "-o", str(output)])
+            code = 0
+        except SystemExit as exit_:
+            code = int(exit_.code or 0)
+        captured = capsys.readouterr()
+        _assert_refused(code, captured.out, captured.err, words)
+    assert _files(tmp_path) == {"walk.json", "folder.json", "cam01.mp4"}
