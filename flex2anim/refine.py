@@ -16,9 +16,15 @@ bundle adjustment in which the person is the calibration object:
   perspective projection in image units; priors keeping the joint rotations, the per-view root
   rotations and the bone lengths near the network's; the focal lengths near their prior; joint and
   camera accelerations small; feet with a high contact probability not sliding (static rigs only).
+* **Stages**: the cameras are calibrated first with the body relaxed to free joints held together by
+  rigid bones (static rigs: Levenberg-Marquardt, :mod:`flex2anim.bundle`; a moving view: Adam), from
+  two starts — the network's relative cameras, and the essential matrices of the 2D alone
+  (:mod:`flex2anim.epipolar`) — keeping the one that explains the 2D better; the joints are smoothed
+  in time; then the body (rotations, bones, root) is fitted through the calibrated cameras by Adam.
 * **Robustness**: the robust scale is annealed from large to small (graduated non-convexity); a view
   whose residual stays far above the others' is flagged and down-weighted; the result is kept only if
-  it explains the 2D better than the network's own answer, else the network's answer is returned.
+  it explains the 2D better than the network's own answer and its body faces each camera roughly as
+  the network read it (a mirror-image fit explains the 2D as well), else the network's answer is returned.
 
 World frame of the result: the reference view's camera frame as the network saw it at the start
 (x right, y down, z forward, metres); :mod:`flex2anim.world` levels it afterwards.  The refined body
@@ -57,8 +63,9 @@ class RefineOptions:
     Attributes:
         rig: ``"auto"``, ``"static"`` or ``"moving"``, one for all views or one per view.
         iterations: optimisation steps of the body fit (the root-only warm-up adds a quarter).
-        calibration_iterations: optimisation steps of the calibration stage (cameras, focal lengths,
-            bones and free joints).
+        calibration_iterations: Adam steps of the calibration stage (cameras, focal lengths, bones and
+            free joints) when a view moves; static rigs are solved by Levenberg-Marquardt
+            (:mod:`flex2anim.bundle`, a fixed schedule of a few dozen steps).
         calibration_frames: static rigs are calibrated on at most this many frames spread over the clip.
         time_budget: stop early after this many seconds (``None``: no limit).
         focal_fixed: focal lengths are held at their initial value (the user gave them).
@@ -75,6 +82,10 @@ class RefineOptions:
         contact_sigma: foot speed spread in contact, metres / s.
         point_sigma: spread of the fitted body's joints around the calibration stage's, metres.
         bad_view_ratio: a view whose median residual is this many times the other views' is flagged.
+        max_root_deviation_deg: the result is rejected when its body, seen from each camera, is turned
+            by more than this from the network's reading of that view (mean over views of the median over frames;
+            the network's own camera error is 10-20 degrees): a mirror-image or depth-reversed fit
+            can explain the 2D as well as the right one.
         chunk_frames: longest window optimised at once; longer clips go in overlapping windows.
         overlap_frames: frames shared by neighbouring windows (blended).
         learning_rate: Adam step size (radians, metres, log units).
@@ -98,6 +109,7 @@ class RefineOptions:
     contact_sigma: float = 0.1
     point_sigma: float = 0.005
     bad_view_ratio: float = 3.0
+    max_root_deviation_deg: float = 30.0
     chunk_frames: int = 1500
     overlap_frames: int = 60
     learning_rate: float = 0.02
@@ -768,10 +780,15 @@ def refine(
     squared = _squared_from_tracks(out["local"], bones, root_cam_rot, root_cam_pos, focal, uv)
     refined_px = _medians_px(squared, confidence * view_weight[:, None, None], pixel_scale)
     usable = [k for k in range(views) if k not in flagged and np.isfinite(raw_px[k]) and np.isfinite(refined_px[k])]
-    accepted = bool(usable) and float(np.median(refined_px[usable])) <= float(np.median(raw_px[usable]))
+    fits = bool(usable) and float(np.median(refined_px[usable])) <= float(np.median(raw_px[usable]))
+    turned = _root_deviation_deg(root_cam_rot, answer.root_rotations, answer.reliable)
+    agrees = bool(np.isfinite(turned)) and turned <= options.max_root_deviation_deg
     seconds = time.perf_counter() - start
-    if not accepted:
-        notes += ("refinement rejected: it fits the 2D no better than the network's answer; the network's answer is used",)
+    if not (fits and agrees):
+        why = ("it fits the 2D no better than the network's answer" if not fits else
+               f"its body faces the cameras {turned:.0f} degrees away from the network's reading of the views "
+               "(a mirror-image or depth-reversed solution?)")
+        notes += (f"refinement rejected: {why}; the network's answer is used",)
         rot_t, pos_t = implied_cameras(answer, reference)
         return Refinement(
             answer.local_rotations, answer.bone_lengths, answer.root_rotations, answer.root_positions, rot_t, pos_t,
@@ -819,6 +836,15 @@ def _epipolar_cameras(uv: np.ndarray, confidence: np.ndarray, focal: np.ndarray,
     rotations[order] = np.swapaxes(cams.cam_from_ref, -1, -2)
     centres[order] = -(rotations[order] @ cams.translations[..., None])[..., 0] * scale
     return rotations, centres
+
+
+def _root_deviation_deg(refined: np.ndarray, network: np.ndarray, reliable: np.ndarray) -> float:
+    """Mean over views of the median over reliable frames of the angle between ``(K, T, 3, 3)``
+    refined and network root rotations in each camera, degrees (NaN when no frame is reliable)."""
+    cos = (np.einsum("ktij,ktij->kt", refined.astype(np.float64), network.astype(np.float64)) - 1.0) / 2.0
+    angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    per_view = [np.median(angle[k][reliable[k]]) for k in range(len(angle)) if reliable[k].any()]
+    return float(np.mean(per_view)) if per_view else float("nan")
 
 
 def _calibration_cost(problem: _Problem, options: RefineOptions) -> float:

@@ -122,6 +122,25 @@ def test_a_view_of_the_wrong_person_is_flagged() -> None:
     assert any("view 2 fits much worse" in note for note in result.notes)
 
 
+def test_a_fit_facing_away_from_the_networks_reading_is_rejected() -> None:
+    """The 2D of a body seen from one side fits its mirror image about as well; the network's per-view
+    root rotations say which it is, so a fit turned far from them falls back to the network's answer."""
+    sample, truth, focal = _truth(7)
+    size = sample["image_size"].astype(np.float64)
+    keypoints = image_unit_keypoints(sample["keypoints_px"], size[:, 0], size[:, 1])
+    turned = Rotation.from_rotvec([0.0, np.radians(60.0), 0.0]).as_matrix()
+    network = NetworkAnswer(truth.local_rotations, truth.bone_lengths, turned @ truth.root_rotations, truth.root_positions,
+                            truth.contacts, truth.reliable)
+    options = RefineOptions(rig="static", focal_fixed=True, **FAST)
+    rejected = refine(network, keypoints, size.max(-1), 30.0, focal, 0, options)
+    assert not rejected.refined
+    assert any("degrees away from the network's reading" in note for note in rejected.notes)
+    np.testing.assert_array_equal(rejected.root_rotations, network.root_rotations)
+    kept = refine(network, keypoints, size.max(-1), 30.0, focal, 0, RefineOptions(
+        rig="static", focal_fixed=True, max_root_deviation_deg=180.0, **FAST))
+    assert kept.refined
+
+
 def test_one_view_is_not_refined_and_no_refine_is_the_raw_pipeline() -> None:
     sample, _, focal = _truth(6, views=1)
     size = sample["image_size"].astype(np.float64)

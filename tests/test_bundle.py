@@ -1,0 +1,129 @@
+"""The Levenberg-Marquardt bundle adjustment (flex2anim.bundle) on a rigid synthetic person."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from flex2anim.bundle import BundleProblem, BundleSettings, _normal_equations, adjust, cost, smooth_points
+from flex2anim.camera import look_at, project, world_to_camera
+from flex2anim.rotations import rotvec_to_matrix
+
+VIEWS, FRAMES = 4, 30
+#: A small stick figure: (child, parent, bone) with symmetric bones 0..2.
+PAIRS = torch.tensor([[1, 0, 0], [2, 0, 0], [3, 1, 1], [4, 2, 1], [5, 3, 2], [6, 4, 2], [7, 0, 3]])
+SETTINGS = BundleSettings(noise=0.005, robust_start=0.06, robust_end=0.01, rigid_sigma=0.002, point_sigma=1.0,
+                          bone_sigma=0.15, focal_sigma=0.3)
+
+
+def _person(rng: np.random.Generator) -> torch.Tensor:
+    """``(T, 8, 3)`` a rigid figure (so every pair keeps its length) turning and walking about, metres."""
+    template = np.array([[0, 0, 0], [0.15, 0.1, 0], [-0.15, 0.1, 0], [0.2, 0.5, 0.05], [-0.2, 0.5, 0.05],
+                         [0.25, 0.9, 0.1], [-0.25, 0.9, 0.1], [0, -0.6, 0]])
+    # Left and right mirror each other: the bones 0..2 have one length each.
+    yaw = np.linspace(0, 2.5, FRAMES) + rng.normal(0, 0.05, FRAMES)
+    turn = rotvec_to_matrix(torch.as_tensor(np.stack([0.3 * np.sin(yaw), yaw, np.zeros(FRAMES)], -1))).numpy()
+    walk = np.stack([np.linspace(-0.5, 0.5, FRAMES), np.zeros(FRAMES), np.linspace(0, 0.4, FRAMES)], -1)
+    return torch.as_tensor(np.einsum("tij,nj->tni", turn, template) + walk[:, None])
+
+
+def _problem(seed: int = 0, noise: float = 0.0) -> tuple[BundleProblem, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """A perturbed start and the truth: ``(problem, points, rotations, focal)``."""
+    rng = np.random.default_rng(seed)
+    points = _person(rng)
+    angles = np.array([0.3, 1.9, 3.5, 4.9])
+    centres = np.stack([3.5 * np.sin(angles), 0.4 + rng.normal(0, 0.3, VIEWS), 3.5 * np.cos(angles)], -1)
+    rotations = torch.as_tensor(look_at(centres, np.zeros((VIEWS, 3))))
+    focal = torch.tensor([0.7, 1.0, 1.2, 0.9], dtype=torch.float64)
+    uv = project(world_to_camera(points[None], rotations[:, None], torch.as_tensor(centres)[:, None]), focal[:, None])
+    uv = uv + noise * torch.as_tensor(rng.normal(size=uv.shape))
+    lengths = torch.stack([(points[:, PAIRS[PAIRS[:, 2] == b, 0]] - points[:, PAIRS[PAIRS[:, 2] == b, 1]]).norm(dim=-1).mean()
+                           for b in range(4)])
+    start_points = points + 0.03 * torch.as_tensor(rng.normal(size=points.shape))
+    problem = BundleProblem(
+        uv=uv, weight=torch.ones(uv.shape[:-1], dtype=torch.float64), points=start_points, prior_points=start_points,
+        cam_rot=rotations @ rotvec_to_matrix(torch.as_tensor(rng.normal(0, 0.05, (VIEWS, 3)))),
+        cam_pos=torch.as_tensor(centres + rng.normal(0, 0.1, (VIEWS, 3))), focal=torch.full((VIEWS,), 1.0, dtype=torch.float64),
+        lengths=lengths * 1.05, prior_lengths=lengths * 1.05, prior_focal=torch.full((VIEWS,), 1.0, dtype=torch.float64), pairs=PAIRS,
+    )
+    return problem, points, rotations, focal
+
+
+def _relative_angles_deg(rot: torch.Tensor, truth: torch.Tensor) -> np.ndarray:
+    relative = (rot[0].T @ rot) @ (truth[0].T @ truth).transpose(-1, -2)
+    cos = (torch.diagonal(relative, dim1=-2, dim2=-1).sum(-1) - 1) / 2
+    return np.degrees(np.arccos(np.clip(cos.numpy(), -1, 1)))
+
+
+def test_normal_equations_gradient_matches_autograd() -> None:
+    problem, *_ = _problem(1, noise=0.004)
+    problem = replace(problem, lengths=problem.prior_lengths)
+    points = problem.points.clone().requires_grad_(True)
+    cams = torch.zeros(VIEWS, 7, dtype=torch.float64, requires_grad=True)
+    bones = torch.zeros(4, dtype=torch.float64, requires_grad=True)
+    moved = replace(problem, points=points, cam_rot=problem.cam_rot @ rotvec_to_matrix(cams[:, :3]),
+                    cam_pos=problem.cam_pos + cams[:, 3:6], focal=problem.focal * torch.exp(cams[:, 6]),
+                    lengths=problem.lengths * torch.exp(bones))
+    cost(moved, SETTINGS, 0.03).backward()
+    _, _, _, gp, gg = _normal_equations(problem, SETTINGS, 0.03)
+    # cost is a sum of squares r^2, the normal equations carry J^T r: half its gradient.
+    np.testing.assert_allclose(gp.numpy(), points.grad.reshape(FRAMES, -1).numpy() / 2, rtol=1e-6, atol=1e-6 * gp.abs().max().item())
+    np.testing.assert_allclose(gg[: VIEWS * 7].numpy(), cams.grad.reshape(-1).numpy() / 2, rtol=1e-6,
+                               atol=1e-6 * gg.abs().max().item())
+    np.testing.assert_allclose(gg[VIEWS * 7:].numpy(), bones.grad.numpy() / 2, rtol=1e-6, atol=1e-6 * gg.abs().max().item())
+
+
+def test_exact_2d_recovers_cameras_and_focal_lengths() -> None:
+    problem, truth_points, truth_rot, truth_focal = _problem(2)
+    solved = adjust(problem, SETTINGS)
+    residual = project(world_to_camera(solved.points[None], solved.cam_rot[:, None], solved.cam_pos[:, None]),
+                       solved.focal[:, None]) - problem.uv
+    assert float(residual.norm(dim=-1).max()) < 2e-4  # ~0.4 px at 1920
+    assert _relative_angles_deg(solved.cam_rot, truth_rot).max() < 0.1
+    np.testing.assert_allclose(solved.focal.numpy(), truth_focal.numpy(), rtol=5e-3)
+    # The bone lengths' geometric mean is held (the scale is not observable); their ratios are found.
+    assert float(torch.log(solved.lengths / problem.prior_lengths).mean().abs()) < 1e-9
+    ratio = solved.lengths / solved.lengths[0]
+    truth = torch.stack([(truth_points[:, PAIRS[PAIRS[:, 2] == b, 0]] - truth_points[:, PAIRS[PAIRS[:, 2] == b, 1]]).norm(dim=-1).mean()
+                         for b in range(4)])
+    np.testing.assert_allclose(ratio.numpy(), (truth / truth[0]).numpy(), rtol=2e-3)
+
+
+def test_held_parameters_do_not_move() -> None:
+    problem, *_ = _problem(3, noise=0.003)
+    fixed_focal = adjust(problem, replace(SETTINGS, free_focal=False))
+    assert torch.equal(fixed_focal.focal, problem.focal)
+    points_only = adjust(problem, replace(SETTINGS, free_cameras=False))
+    assert torch.equal(points_only.cam_rot, problem.cam_rot) and torch.equal(points_only.cam_pos, problem.cam_pos)
+    assert torch.equal(points_only.lengths, problem.lengths)
+    assert cost(points_only, SETTINGS, SETTINGS.robust_end) < cost(problem, SETTINGS, SETTINGS.robust_end)
+
+
+def test_a_wrong_detection_is_ignored() -> None:
+    problem, _, truth_rot, truth_focal = _problem(4)
+    uv = problem.uv.clone()
+    uv[1, 5:9, 3] += 0.3  # a limb 600 px off in four frames of one view
+    solved = adjust(replace(problem, uv=uv), SETTINGS)
+    assert _relative_angles_deg(solved.cam_rot, truth_rot).max() < 0.1
+    np.testing.assert_allclose(solved.focal.numpy(), truth_focal.numpy(), rtol=5e-3)
+
+
+def test_smoothing_keeps_uniform_motion_and_removes_jitter() -> None:
+    rng = np.random.default_rng(5)
+    t = np.arange(60)[:, None, None] / 30.0
+    line = np.concatenate([t * [1.0, 0.0, 0.5], 1.0 + t * [0.0, -0.3, 0.0]], axis=1)  # (T, 2, 3): zero acceleration
+    information = np.broadcast_to(np.eye(3) / 0.01**2, (60, 2, 3, 3))
+    np.testing.assert_allclose(smooth_points(line, information, 30.0, 3.0), line, atol=1e-9)
+    noisy = line + rng.normal(0, 0.01, line.shape)
+    smoothed = smooth_points(noisy, information, 30.0, 3.0)
+    assert np.abs(smoothed - line).mean() < 0.5 * np.abs(noisy - line).mean()
+
+
+def test_bad_settings_are_refused() -> None:
+    with pytest.raises(ValueError, match="positive"):
+        replace(SETTINGS, noise=0.0)
+    with pytest.raises(ValueError, match="stage"):
+        replace(SETTINGS, stages=0)
