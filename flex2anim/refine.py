@@ -62,7 +62,7 @@ class RefineOptions:
 
     Attributes:
         rig: ``"auto"``, ``"static"`` or ``"moving"``, one for all views or one per view.
-        iterations: optimisation steps of the body fit (the root-only warm-up adds a quarter).
+        iterations: Adam steps of the body fit.
         calibration_iterations: Adam steps of the calibration stage (cameras, focal lengths, bones and
             free joints) when a view moves; static rigs are solved by Levenberg-Marquardt
             (:mod:`flex2anim.bundle`, a fixed schedule of a few dozen steps).
@@ -597,31 +597,40 @@ def _align_bodies(body: torch.Tensor, points: torch.Tensor, weight: torch.Tensor
 
 def _adam(params: _Parameters, names: Sequence[str], steps: int, loss_at: Callable[[float], torch.Tensor],
           learning_rate: float, deadline: float | None) -> None:
-    """``steps`` Adam steps on the named parameters of ``loss_at(fraction done)``; the step size is
-    constant for the first 70 % and falls linearly to 5 % of it by the end (Adam jitters at its step
-    size around a minimum)."""
-    optimiser = torch.optim.Adam([getattr(params, n) for n in names], lr=learning_rate)
+    """``steps`` Adam steps (Kingma & Ba 2015: betas 0.9, 0.999, eps 1e-8, bias-corrected) on the
+    named parameters of ``loss_at(fraction done)``; the step size is constant for the first 70 % and
+    falls linearly to 5 % of it by the end (Adam jitters at its step size around a minimum).
+
+    Written out rather than ``torch.optim.Adam``: that one loads ``torch._dynamo`` on its first
+    step, about a second of every ``run``.
+    """
+    tensors = [getattr(params, n) for n in names]
+    first = [torch.zeros_like(t) for t in tensors]
+    second = [torch.zeros_like(t) for t in tensors]
+    beta1, beta2 = 0.9, 0.999
     for step in range(steps):
         if deadline is not None and time.perf_counter() > deadline:
             return
         fraction = step / max(steps - 1, 1)
-        for group in optimiser.param_groups:
-            group["lr"] = learning_rate * (1.0 if fraction < 0.7 else 1.0 - 0.95 * (fraction - 0.7) / 0.3)
-        optimiser.zero_grad(set_to_none=True)
-        loss_at(step / max(steps - 1, 1)).backward()
-        optimiser.step()
+        rate = learning_rate * (1.0 if fraction < 0.7 else 1.0 - 0.95 * (fraction - 0.7) / 0.3)
+        for t in tensors:
+            t.grad = None
+        loss_at(fraction).backward()
+        with torch.no_grad():
+            for t, m, v in zip(tensors, first, second):
+                m.mul_(beta1).add_(t.grad, alpha=1.0 - beta1)
+                v.mul_(beta2).addcmul_(t.grad, t.grad, value=1.0 - beta2)
+                denom = (v / (1.0 - beta2 ** (step + 1))).sqrt_().add_(1e-8)
+                t.addcdiv_(m, denom, value=-rate / (1.0 - beta1 ** (step + 1)))
 
 
 def _optimise(problem: _Problem, options: RefineOptions, deadline: float | None, free_bones: bool = True) -> _Parameters:
-    """Adam through the calibrated cameras: the root alone at the largest robust scale, then the body
-    too (its bones when ``free_bones``) with the robust scale annealed geometrically from
-    ``robust_start`` to ``robust_end``."""
+    """Adam through the calibrated cameras on the body (its bones when ``free_bones``) and the root,
+    with the robust scale annealed geometrically from ``robust_start`` to ``robust_end`` (the swing
+    to the calibrated joints has already put the root in place: a root-only warm-up changed nothing)."""
     params = _Parameters(problem)
     free = [n for n, _ in params.named_parameters() if free_bones or n != "bones"]
-    warm = ["root_rot", "root_pos"]
     start, end = options.robust_start, options.robust_end
-    _adam(params, warm, options.iterations // 4, lambda f: _objective(params, problem, options, start),
-          options.learning_rate, deadline)
     _adam(params, free, options.iterations, lambda f: _objective(params, problem, options, start * (end / start) ** f),
           options.learning_rate, deadline)
     return params
