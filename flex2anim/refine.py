@@ -473,6 +473,10 @@ def _calibrated_static(problem: _Problem, start: torch.Tensor, options: RefineOp
     f64 = lambda x: x.detach().to(torch.float64)  # noqa: E731
     rigid = torch.tensor([(c, p, _RIGID_BONES.index(b)) for c, p, b in _RIGID_PAIRS], device=start.device)
     lengths = f64(problem.bones0[_RIGID_BONES])
+    if not free_cameras:
+        # Through calibrated cameras the joints start from their linear triangulation (the network's
+        # body can be far off where its cameras were), where two views see them.
+        start = torch.where(torch.isfinite(triangulated := _triangulated(problem)), triangulated, f64(start))
     bundle = BundleProblem(
         uv=f64(problem.uv), weight=f64(problem.weight), points=f64(start), prior_points=f64(start),
         cam_rot=f64(problem.cam_rot0[:, 0]), cam_pos=f64(problem.cam_pos0[:, 0]), focal=f64(problem.focal0),
@@ -495,6 +499,19 @@ def _calibrated_static(problem: _Problem, start: torch.Tensor, options: RefineOp
     bones[_RIGID_BONES] = solved.lengths.to(dtype)
     return (solved.cam_rot[:, None].to(dtype), solved.cam_pos[:, None].to(dtype), solved.focal.to(dtype), bones,
             solved.points.to(dtype))
+
+
+def _triangulated(problem: _Problem) -> torch.Tensor:
+    """``(T, N, 3)`` float64 linear triangulation of the input joints through the problem's static
+    cameras (NaN where fewer than two views see a joint)."""
+    rot = problem.cam_rot0[:, 0].detach().double().cpu().numpy()
+    centre = problem.cam_pos0[:, 0].detach().double().cpu().numpy()
+    focal = problem.focal0.detach().double().cpu().numpy()
+    cam_from_world = np.swapaxes(rot, -1, -2)
+    projections = np.concatenate([cam_from_world, -(cam_from_world @ centre[..., None])], axis=-1)
+    normalised = problem.uv.detach().double().cpu().numpy() / focal[:, None, None, None]
+    points = triangulate(normalised, problem.weight.detach().double().cpu().numpy(), projections[:, None])
+    return torch.as_tensor(points, device=problem.uv.device)
 
 
 def _calibrated_moving(problem: _Problem, start: torch.Tensor, options: RefineOptions, deadline: float | None,
@@ -779,6 +796,22 @@ def refine(
                     result = _solve_window(_slice_answer(answer, part), uv[:, part], confidence[:, part], pixel_scale,
                                            cam_rot[:, part], cam_pos[:, part], focal, moving, fps, options, deadline,
                                            device, view_weight, fixed=fixed, free_bones=len(windows) == 1)
+            if len(windows) == 1 and decided.any():
+                # A camera let move per frame must explain its view better than a static one, or it
+                # was the wrong call (the moving calibration has many more unknowns to get lost in).
+                still = moving & ~decided
+                alternative = _solve_window(
+                    _slice_answer(answer, part), uv[:, part], confidence[:, part], pixel_scale, cam_rot[:, part],
+                    cam_pos[:, part], focal, still, fps, options, deadline, device, view_weight, fixed=not still.any(),
+                    calibrated=problem if not still.any() and stride == 1 and not flagged else None)
+                moving_px = _medians_px(result["squared"], confidence, pixel_scale)
+                static_px = _medians_px(alternative["squared"], confidence, pixel_scale)
+                if np.nanmean(static_px) <= np.nanmean(moving_px):
+                    notes += (f"views {', '.join(str(k) for k in np.flatnonzero(decided))}: kept static after all "
+                              f"(moving cameras fitted no better: {np.nanmean(moving_px):.1f} px vs "
+                              f"{np.nanmean(static_px):.1f} px)",)
+                    result, moving = alternative, still
+                    rigs = tuple("moving" if m else "static" for m in moving)
             _blend(out, result, window, frames, views)
             if len(windows) == 1:
                 focal, bones = result["focal"], result["bones"]
