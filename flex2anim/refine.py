@@ -82,10 +82,10 @@ class RefineOptions:
         contact_sigma: foot speed spread in contact, metres / s.
         point_sigma: spread of the fitted body's joints around the calibration stage's, metres.
         bad_view_ratio: a view whose median residual is this many times the other views' is flagged.
-        max_root_deviation_deg: the result is rejected when its body, seen from each camera, is turned
-            by more than this from the network's reading of that view (mean over views of the median over frames;
-            the network's own camera error is 10-20 degrees): a mirror-image or depth-reversed fit
-            can explain the 2D as well as the right one.
+        max_root_deviation_deg: the result is rejected when its body, seen from some camera, is turned
+            by more than this from the network's reading of that view (median over frames; the
+            network's own error per view is 10-30 degrees): a mirror-image or depth-reversed fit can
+            explain the 2D as well as the right one.
         chunk_frames: longest window optimised at once; longer clips go in overlapping windows.
         overlap_frames: frames shared by neighbouring windows (blended).
         learning_rate: Adam step size (radians, metres, log units).
@@ -109,7 +109,7 @@ class RefineOptions:
     contact_sigma: float = 0.1
     point_sigma: float = 0.005
     bad_view_ratio: float = 3.0
-    max_root_deviation_deg: float = 30.0
+    max_root_deviation_deg: float = 40.0
     chunk_frames: int = 1500
     overlap_frames: int = 60
     learning_rate: float = 0.02
@@ -881,12 +881,12 @@ def _epipolar_cameras(uv: np.ndarray, confidence: np.ndarray, focal: np.ndarray,
 
 
 def _root_deviation_deg(refined: np.ndarray, network: np.ndarray, reliable: np.ndarray) -> float:
-    """Mean over views of the median over reliable frames of the angle between ``(K, T, 3, 3)``
+    """Largest over views of the median over reliable frames of the angle between ``(K, T, 3, 3)``
     refined and network root rotations in each camera, degrees (NaN when no frame is reliable)."""
     cos = (np.einsum("ktij,ktij->kt", refined.astype(np.float64), network.astype(np.float64)) - 1.0) / 2.0
     angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
     per_view = [np.median(angle[k][reliable[k]]) for k in range(len(angle)) if reliable[k].any()]
-    return float(np.mean(per_view)) if per_view else float("nan")
+    return float(np.max(per_view)) if per_view else float("nan")
 
 
 def _calibration_cost(problem: _Problem, options: RefineOptions) -> float:
