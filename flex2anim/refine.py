@@ -76,7 +76,9 @@ class RefineOptions:
         rotation_sigma: spread of the joint rotations around the network's, radians.
         root_rotation_sigma: spread of each view's root rotation around the network's, radians.
         bone_sigma: spread of the bone lengths around the network's, log units.
-        acceleration_sigma: joint acceleration spread, metres / s^2.
+        acceleration_sigma: joint acceleration spread of the body fit, metres / s^2.
+        point_acceleration_sigma: the same for smoothing the calibration stage's joints (which the
+            body fit is then drawn to).
         camera_acceleration_sigma: moving cameras' centre acceleration spread, metres / s^2 (rotation:
             the same number in radians / s^2).
         contact_sigma: foot speed spread in contact, metres / s.
@@ -105,6 +107,7 @@ class RefineOptions:
     root_rotation_sigma: float = 0.5
     bone_sigma: float = 0.15
     acceleration_sigma: float = 30.0
+    point_acceleration_sigma: float = 10.0
     camera_acceleration_sigma: float = 3.0
     contact_sigma: float = 0.1
     point_sigma: float = 0.005
@@ -492,7 +495,7 @@ def _calibrated_static(problem: _Problem, start: torch.Tensor, options: RefineOp
     solved = adjust(bundle, settings, deadline)
     # The joints smoothed in time, each frame weighted by how well the views fix it.
     information = point_information(solved, settings, options.robust_end).cpu().numpy()
-    smoothed = smooth_points(solved.points.cpu().numpy(), information, problem.fps, options.acceleration_sigma)
+    smoothed = smooth_points(solved.points.cpu().numpy(), information, problem.fps, options.point_acceleration_sigma)
     solved = replace(solved, points=torch.as_tensor(smoothed, device=solved.points.device))
     dtype = problem.uv.dtype
     bones = problem.bones0.clone()
@@ -797,8 +800,10 @@ def refine(
                                            cam_rot[:, part], cam_pos[:, part], focal, moving, fps, options, deadline,
                                            device, view_weight, fixed=fixed, free_bones=len(windows) == 1)
             if len(windows) == 1 and decided.any():
-                # A camera let move per frame must explain its view better than a static one, or it
-                # was the wrong call (the moving calibration has many more unknowns to get lost in).
+                # A camera let move per frame must explain the views better than a static one (mean
+                # per-view median reprojection error) where the static fit is not within the expected
+                # noise anyway (a moving camera always fits a little better: many more unknowns), or
+                # it was the wrong call.
                 still = moving & ~decided
                 alternative = _solve_window(
                     _slice_answer(answer, part), uv[:, part], confidence[:, part], pixel_scale, cam_rot[:, part],
@@ -806,7 +811,8 @@ def refine(
                     calibrated=problem if not still.any() and stride == 1 and not flagged else None)
                 moving_px = _medians_px(result["squared"], confidence, pixel_scale)
                 static_px = _medians_px(alternative["squared"], confidence, pixel_scale)
-                if np.nanmean(static_px) <= np.nanmean(moving_px):
+                floor = options.noise_px * float(np.mean(pixel_scale))
+                if np.nanmean(static_px) <= max(np.nanmean(moving_px), floor):
                     notes += (f"views {', '.join(str(k) for k in np.flatnonzero(decided))}: kept static after all "
                               f"(moving cameras fitted no better: {np.nanmean(moving_px):.1f} px vs "
                               f"{np.nanmean(static_px):.1f} px)",)

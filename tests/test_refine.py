@@ -141,6 +141,22 @@ def test_a_fit_facing_away_from_the_networks_reading_is_rejected() -> None:
     assert kept.refined
 
 
+def test_a_view_wrongly_called_moving_is_kept_static(monkeypatch) -> None:
+    """Where the automatic rig decision lets a view of a static rig move, the moving fit (many more
+    unknowns) must explain its view better than a static camera, or the view stays static."""
+    import flex2anim.refine as refine_module
+
+    sample, truth, focal = _truth(8)
+    size = sample["image_size"].astype(np.float64)
+    keypoints = image_unit_keypoints(sample["keypoints_px"], size[:, 0], size[:, 1])
+    monkeypatch.setattr(refine_module, "_moving_views",
+                        lambda *args: (np.array([False, False, True]), ("view 2: moving (forced by the test)",)))
+    result = refine(_perturbed(truth, np.random.default_rng(9), 4.0), keypoints, size.max(-1), 30.0, focal, 0,
+                    RefineOptions(focal_fixed=True, **FAST))
+    assert result.rig == ("static",) * 3
+    assert any("views 2: kept static after all" in note for note in result.notes)
+
+
 def test_one_view_is_not_refined_and_no_refine_is_the_raw_pipeline() -> None:
     sample, _, focal = _truth(6, views=1)
     size = sample["image_size"].astype(np.float64)
