@@ -131,6 +131,48 @@ def forward_kinematics(
     return pos, grot
 
 
+def global_rotations_to_positions(
+    global_rotations: torch.Tensor,
+    offsets: torch.Tensor,
+    parents: tuple[int, ...] | list[int],
+) -> torch.Tensor:
+    """``(..., J, 3)`` joint positions relative to the root from each joint's global rotation:
+    ``p_j = p_parent + G_parent o_j``, every bone rotated at once and summed along the tree by one
+    product with the constant ancestor matrix (no chain of rotation products: the cheap FK for
+    optimisers that parametrise the global rotations).
+
+    Args:
+        global_rotations: ``(..., J, 3, 3)`` torch tensor.
+        offsets: ``(J, 3)`` rest offsets from the parents (the root's is ignored).
+        parents: ``J`` parent indices, parent-first, ``-1`` for the root.
+    """
+    import torch
+
+    num = len(parents)
+    _check_tree(num, tuple(global_rotations.shape), tuple(offsets.shape), parents)
+    off = torch.as_tensor(offsets, dtype=global_rotations.dtype, device=global_rotations.device)
+    bones = (global_rotations[..., list(parents[1:]), :, :] @ off[1:, :, None])[..., 0]  # (..., J - 1, 3)
+    return torch.einsum("ji,...ic->...jc", _ancestors(tuple(parents)).to(bones), bones)
+
+
+@lru_cache(maxsize=None)
+def _ancestors_numpy(parents: tuple[int, ...]) -> np.ndarray:
+    """``(J, J - 1)``: 1 where joint ``i + 1`` lies on the path from the root to joint ``j``."""
+    out = np.zeros((len(parents), len(parents) - 1))
+    for j in range(1, len(parents)):
+        k = j
+        while k > 0:
+            out[j, k - 1] = 1.0
+            k = parents[k]
+    return out
+
+
+def _ancestors(parents: tuple[int, ...]) -> "torch.Tensor":
+    import torch
+
+    return torch.as_tensor(_ancestors_numpy(parents))
+
+
 def end_site_positions(
     joint_positions: torch.Tensor | np.ndarray,
     global_rotations: torch.Tensor | np.ndarray,

@@ -45,7 +45,7 @@ from flex2anim.bundle import BundleProblem, BundleSettings, adjust, point_inform
 from flex2anim.camera import cameras_to_root_tracks, project, root_tracks_to_cameras, world_to_camera
 from flex2anim.epipolar import estimate_cameras
 from flex2anim.errors import InputError
-from flex2anim.kinematics import end_site_positions, forward_kinematics
+from flex2anim.kinematics import end_site_positions, forward_kinematics, global_rotations_to_positions
 from flex2anim.rotations import rotation_between, rotvec_to_matrix
 from flex2anim.triangulation import triangulate
 from flex2anim.skeleton import (
@@ -318,7 +318,10 @@ def _state(params: _Parameters, problem: _Problem) -> dict[str, torch.Tensor]:
     bones = problem.bones0 * torch.exp(params.bones - params.bones.mean())
     root_rot = problem.root_rot0 @ rotvec_to_matrix(params.root_rot)
     root_pos = problem.root_pos0 + params.root_pos
-    body = body_points(local, bones)
+    # The root-frame points straight from the root-frame rotations (what body_points(local, bones) gives).
+    offsets = bone_lengths_to_offsets(bones)
+    joints = global_rotations_to_positions(global_rot, offsets[:NUM_JOINTS], PARENTS)
+    body = torch.cat([joints, end_site_positions(joints, global_rot, END_SITE_PARENTS, offsets[NUM_JOINTS:])], dim=-2)
     world = body @ root_rot.transpose(-1, -2) + root_pos[:, None]
     return {"local": local, "bones": bones, "root_rot": root_rot, "root_pos": root_pos, "cam_rot": problem.cam_rot0,
             "cam_pos": problem.cam_pos0, "focal": problem.focal0, "world": world}

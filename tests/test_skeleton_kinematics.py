@@ -88,3 +88,13 @@ def test_bad_inputs():
         Motion(skel, np.zeros((0, S.NUM_JOINTS, 4)), np.zeros((0, 3)), 30.0)
     with pytest.raises(ValueError):
         Motion(skel, np.zeros((2, 3, 4)), np.zeros((2, 3)), 30.0)
+
+
+def test_positions_from_global_rotations_match_forward_kinematics() -> None:
+    from flex2anim.kinematics import global_rotations_to_positions
+
+    skeleton = S.Skeleton.from_bone_lengths()
+    local = torch.as_tensor(Rotation.random(6 * len(skeleton.parents), random_state=3).as_matrix()).reshape(6, -1, 3, 3)
+    positions, global_rot = forward_kinematics(local, skeleton.offsets, skeleton.parents)
+    direct = global_rotations_to_positions(global_rot, torch.as_tensor(skeleton.offsets), skeleton.parents)
+    torch.testing.assert_close(direct, positions - positions[:, :1], rtol=0, atol=1e-12)
