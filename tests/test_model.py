@@ -176,15 +176,17 @@ def test_frames_no_view_saw_keep_the_clip_mask() -> None:
     assert torch.isfinite(out.local_rotations).all() and torch.isfinite(out.root_depth).all()
 
 
-def test_shipped_model_outputs_are_unchanged() -> None:
-    """Outputs of the shipped model saved by the code before issue 16 (commit 9cee518) on fixed
-    inputs (one view sees nothing for 4 frames): old model files keep their behaviour."""
+def test_old_model_files_keep_their_outputs() -> None:
+    """Outputs of the first shipped model (``fixtures/flex_v1.pt``, shipped until model v2) saved by
+    the code before issue 16 (commit 9cee518) on fixed inputs (one view sees nothing for 4 frames):
+    old model files keep their behaviour."""
     from pathlib import Path
 
     import numpy as np
 
-    saved = np.load(Path(__file__).parent / "fixtures" / "shipped_model_outputs.npz")
-    model = load_model()
+    fixtures = Path(__file__).parent / "fixtures"
+    saved = np.load(fixtures / "flex_v1_outputs.npz")
+    model = load_model(fixtures / "flex_v1.pt")
     assert model.config.frame_mask is False and model.fps == 30.0
     with torch.no_grad():
         out = model(torch.as_tensor(saved["inputs"]), torch.ones(saved["inputs"].shape[:2], dtype=torch.bool))

@@ -182,10 +182,11 @@ def test_refine_options_are_checked() -> None:
 #: SHA-256 of the shipped example's BVH and GLB from the network alone (`--device cpu`, shipped model).
 #: Before the refinement existed (9cee518) `run` wrote 1dfa1186... and 759b3aaf...; `--no-refine` gave
 #: exactly those until the network learnt to run at its training frame rate (issue 16: the 60 fps
-#: example is resampled to 30 fps for the network), which these hashes include.
+#: example is resampled to 30 fps for the network: ddc4394c... and d4f6db00...). These are model v2's
+#: (issue 16), the shipped model since then.
 BEFORE_REFINEMENT = {
-    ".bvh": "ddc4394c411b42d29a694242ab440324b90854b96b5c7a1b43dc9f39e78ea420",
-    ".glb": "d4f6db00de32aa7795660cdc6ef8c1acea771ace314ff8a007728ce6f38a802d",
+    ".bvh": "f0f23dc22f783909b46e8f89a7028c000c07183d1ba512bab50413ac444aa765",
+    ".glb": "af8cae24089107e68b90a70218f68f7b2e34e22ef488adff55d755ed374031a7",
 }
 
 
