@@ -88,6 +88,8 @@ class RefineOptions:
             by more than this from the network's reading of that view (median over frames; the
             network's own error per view is 10-30 degrees): a mirror-image or depth-reversed fit can
             explain the 2D as well as the right one.
+        accept_ratio: the result is kept only if its median reprojection error is at most this share
+            of the network's own (or within ``noise_px``).
         chunk_frames: longest window optimised at once; longer clips go in overlapping windows.
         overlap_frames: frames shared by neighbouring windows (blended).
         learning_rate: Adam step size (radians, metres, log units).
@@ -113,6 +115,7 @@ class RefineOptions:
     point_sigma: float = 0.005
     bad_view_ratio: float = 3.0
     max_root_deviation_deg: float = 40.0
+    accept_ratio: float = 0.8
     chunk_frames: int = 1500
     overlap_frames: int = 60
     learning_rate: float = 0.02
@@ -831,12 +834,18 @@ def refine(
     squared = _squared_from_tracks(out["local"], bones, root_cam_rot, root_cam_pos, focal, uv)
     refined_px = _medians_px(squared, confidence * view_weight[:, None, None], pixel_scale)
     usable = [k for k in range(views) if k not in flagged and np.isfinite(raw_px[k]) and np.isfinite(refined_px[k])]
-    fits = bool(usable) and float(np.median(refined_px[usable])) <= float(np.median(raw_px[usable]))
+    fits = False
+    if usable:
+        # Better than the network by a margin, or within the expected noise: a fit that gains little
+        # in 2D while estimating every camera has more ways to be wrong than to be right.
+        refined_med, raw_med = float(np.median(refined_px[usable])), float(np.median(raw_px[usable]))
+        noise = options.noise_px * float(np.median(np.asarray(pixel_scale)[usable]))
+        fits = refined_med <= raw_med and (refined_med <= options.accept_ratio * raw_med or refined_med <= noise)
     turned = _root_deviation_deg(root_cam_rot, answer.root_rotations, answer.reliable)
     agrees = bool(np.isfinite(turned)) and turned <= options.max_root_deviation_deg
     seconds = time.perf_counter() - start
     if not (fits and agrees):
-        why = ("it fits the 2D no better than the network's answer" if not fits else
+        why = ("it fits the 2D not clearly better than the network's answer" if not fits else
                f"its body faces the cameras {turned:.0f} degrees away from the network's reading of the views "
                "(a mirror-image or depth-reversed solution?)")
         notes += (f"refinement rejected: {why}; the network's answer is used",)
