@@ -1,4 +1,4 @@
-"""Cameras from 2D keypoints alone (known intrinsics): the "estimated cameras" baseline.
+"""Cameras from 2D keypoints alone (known intrinsics): the refinement's second start and the "estimated cameras" baseline.
 
 For every camera ``k > 0`` the essential matrix between view 0 and view ``k`` is fitted to the
 keypoint correspondences (all joints of all frames of a window) with the normalised eight-point
