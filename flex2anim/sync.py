@@ -29,13 +29,14 @@ cover and resampled onto one timeline (:func:`align_tracks`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
 
 from flex2anim.errors import InputError
 from flex2anim.keypoints.clip import KeypointClip, View, validate_clip
+from flex2anim.keypoints.layouts import mirror_indices
 from flex2anim.keypoints.mapping import keypoints_to_input_joints
 from flex2anim.resample import rate_positions, resample_at_times
 
@@ -257,6 +258,44 @@ def synchronise(tracks: Sequence[Track], layout: str, mode: str = "auto", source
         confidence = np.ones(len(tracks))
     clip, start = align_tracks(tracks, offsets, fps, layout, source)
     return SyncResult(tuple(float(o) for o in offsets), tuple(float(c) for c in confidence), fps, clip, start)
+
+
+#: A view counts as mirrored when its joints with left and right exchanged fit one two-view
+#: geometry with the reference view at most this share as badly as its joints as labelled.
+MIRROR_GAIN = 0.5
+
+
+def mirrored_views(clip: KeypointClip, reference: int = 0) -> list[int]:
+    """The views of a synchronised clip whose detector labelled left and right the other way round
+    for the whole clip (a monocular detector's guess for a person seen from behind): with left and
+    right exchanged, their joints fit one fundamental matrix with the reference view's
+    (:func:`epipolar_error`, frame by frame at lag 0) at most :data:`MIRROR_GAIN` as badly.
+    A layout without left/right pairs, or views sharing too few joints, give none."""
+    mirror = mirror_indices(clip.layout)
+    if len(clip.views) < 2 or np.all(mirror == np.arange(len(mirror))):
+        return []
+    base = keypoints_to_input_joints(clip.views[reference].keypoints, clip.layout)
+    found = []
+    for k, view in enumerate(clip.views):
+        if k == reference:
+            continue
+        as_labelled = lag_errors(base, keypoints_to_input_joints(view.keypoints, clip.layout), np.zeros(1))[0]
+        exchanged = lag_errors(base, keypoints_to_input_joints(view.keypoints[:, mirror], clip.layout), np.zeros(1))[0]
+        if np.isfinite(as_labelled) and np.isfinite(exchanged) and exchanged <= MIRROR_GAIN * as_labelled:
+            found.append(k)
+    return found
+
+
+def unmirror(clip: KeypointClip, views: Sequence[int]) -> KeypointClip:
+    """The clip with left and right exchanged in ``views`` (:func:`mirrored_views`), and a warning
+    naming them."""
+    if not views:
+        return clip
+    mirror = mirror_indices(clip.layout)
+    fixed = tuple(replace(v, keypoints=v.keypoints[:, mirror]) if k in views else v for k, v in enumerate(clip.views))
+    names = ", ".join(clip.views[k].name for k in views)
+    note = f"left and right exchanged in {names}: the labels fit the other views mirrored (a person seen from behind?)"
+    return replace(clip, views=fixed, warnings=clip.warnings + (note,))
 
 
 def describe(result: SyncResult, names: Sequence[str]) -> list[str]:

@@ -112,3 +112,25 @@ def test_best_states_is_the_least_cost_sequence() -> None:
     costs = rng.uniform(0, 1, (7, 2, 2))
     best = min(range(2 ** 8), key=lambda code: sum(costs[f, (code >> f) & 1, (code >> (f + 1)) & 1] for f in range(7)))
     assert list(best_states(costs)) == [(best >> f) & 1 for f in range(8)]
+
+
+def test_a_view_labelled_mirrored_throughout_is_found_and_undone(shared_data) -> None:
+    """On the demo's real OpenPose keypoints, one camera's left and right exchanged for the whole clip
+    (what a monocular detector does with a person seen from behind) is found from the other views
+    and put back; the keypoints as they are have no mirrored view."""
+    from dataclasses import replace
+
+    from flex2anim.keypoints import load_keypoints
+    from flex2anim.sync import mirrored_views, unmirror
+
+    trial = shared_data("pose2sim_demo/S00_P00_SingleParticipant/S00_P00_T01_BalancingTrial")
+    clip = load_keypoints([trial / "pose-associated"])
+    assert mirrored_views(clip) == []
+    mirror = mirror_indices(clip.layout)
+    for k in (1, 3):
+        views = tuple(replace(v, keypoints=v.keypoints[:, mirror]) if i == k else v for i, v in enumerate(clip.views))
+        mirrored = replace(clip, views=views)
+        assert mirrored_views(mirrored) == [k]
+        fixed = unmirror(mirrored, [k])
+        np.testing.assert_array_equal(fixed.views[k].keypoints, clip.views[k].keypoints)
+        assert any(f"left and right exchanged in {clip.views[k].name}" in w for w in fixed.warnings)

@@ -124,7 +124,7 @@ def load_clips(jobs: list[ClipJob], layout: str | None, fps: float | None, width
     start together and are cut to the shortest).
     """
     from flex2anim.keypoints import load_keypoints
-    from flex2anim.sync import synchronise, tracks_of_clip
+    from flex2anim.sync import mirrored_views, synchronise, tracks_of_clip, unmirror
     from flex2anim.video import is_video_path
 
     inputs = [path for job in jobs for path in job.inputs]
@@ -147,6 +147,8 @@ def load_clips(jobs: list[ClipJob], layout: str | None, fps: float | None, width
 
         tracks, infos = detect_videos(videos, fix_swaps=fix_swaps)
         result = synchronise(tracks, "mediapipe33", sync_mode or "none", source=", ".join(map(str, videos)))
+        if fix_swaps:  # a view labelled mirrored throughout (seen from behind) has no swaps to undo in time
+            result = replace(result, clip=unmirror(result.clip, mirrored_views(result.clip)))
         return [result.clip], [result if sync_mode not in (None, "none") else None], VideoFrames(infos, result)
     if not fix_swaps:
         raise InputError("--no-swap-fix is for videos (keypoint files are read as they are)")
