@@ -134,12 +134,16 @@ def _log_ratio(value: torch.Tensor, prior: torch.Tensor) -> torch.Tensor:
     return torch.log(value / prior)
 
 
+def geman_mcclure(squared: torch.Tensor, scale: float) -> torch.Tensor:
+    """Robust ``rho(e) = e^2 s^2 / (e^2 + s^2)`` of squared residuals ``e^2`` (``~e^2`` for small ``e``)."""
+    s2 = scale * scale
+    return squared * s2 / (squared + s2)
+
+
 def cost(problem: BundleProblem, settings: BundleSettings, robust: float) -> torch.Tensor:
     """The objective (a scalar): robust reprojection plus rigid bones plus priors."""
     _, _, residual = _reprojection(problem)
-    squared = (residual**2).sum(-1)
-    s2 = robust * robust
-    total = (problem.weight * squared * s2 / (squared + s2)).sum() / settings.noise**2
+    total = (problem.weight * geman_mcclure((residual**2).sum(-1), robust)).sum() / settings.noise**2
     _, distance, length = _rigid(problem)
     total = total + (((distance - length) / settings.rigid_sigma) ** 2).sum()
     total = total + (((problem.points - problem.prior_points) / settings.point_sigma) ** 2).sum()

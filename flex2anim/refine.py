@@ -41,13 +41,13 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
-from flex2anim.bundle import BundleProblem, BundleSettings, adjust, point_information, smooth_points
+from flex2anim.bundle import BundleProblem, BundleSettings, adjust, geman_mcclure, point_information, smooth_points
 from flex2anim.camera import cameras_to_root_tracks, project, root_tracks_to_cameras, world_to_camera
 from flex2anim.epipolar import estimate_cameras
 from flex2anim.errors import InputError
 from flex2anim.kinematics import end_site_positions, forward_kinematics, global_rotations_to_positions
-from flex2anim.rotations import rotation_between, rotvec_to_matrix
-from flex2anim.triangulation import triangulate
+from flex2anim.rotations import rotation_angle_deg, rotation_between, rotvec_to_matrix
+from flex2anim.triangulation import projection_matrices, triangulate
 from flex2anim.skeleton import (
     BONE_NAMES, END_SITE_PARENTS, FOOT_JOINTS, INPUT_INDICES, INPUT_POINTS, JOINT_NAMES, NUM_BONES, NUM_JOINTS, PARENTS,
     POINT_NAMES, bone_lengths_to_offsets,
@@ -234,12 +234,6 @@ def root_frame_rotations(local_rotations: np.ndarray) -> np.ndarray:
     rotations[:, 0] = np.eye(3)
     _, global_rot = forward_kinematics(rotations, np.zeros((NUM_JOINTS, 3)), PARENTS)
     return global_rot
-
-
-def geman_mcclure(squared: torch.Tensor, scale: float) -> torch.Tensor:
-    """Robust ``rho(e) = e^2 s^2 / (e^2 + s^2)`` of squared residuals ``e^2`` (``~e^2`` for small ``e``)."""
-    s2 = scale * scale
-    return squared * s2 / (squared + s2)
 
 
 def chordal_mean(rotations: np.ndarray, weights: np.ndarray | None = None, axis: int = 0) -> np.ndarray:
@@ -512,14 +506,11 @@ def _calibrated_static(problem: _Problem, start: torch.Tensor, options: RefineOp
 
 def _triangulated(problem: _Problem) -> torch.Tensor:
     """``(T, N, 3)`` float64 linear triangulation of the input joints through the problem's static
-    cameras (NaN where fewer than two views see a joint)."""
-    rot = problem.cam_rot0[:, 0].detach().double().cpu().numpy()
-    centre = problem.cam_pos0[:, 0].detach().double().cpu().numpy()
-    focal = problem.focal0.detach().double().cpu().numpy()
-    cam_from_world = np.swapaxes(rot, -1, -2)
-    projections = np.concatenate([cam_from_world, -(cam_from_world @ centre[..., None])], axis=-1)
-    normalised = problem.uv.detach().double().cpu().numpy() / focal[:, None, None, None]
-    points = triangulate(normalised, problem.weight.detach().double().cpu().numpy(), projections[:, None])
+    cameras (image units: the principal point at 0; NaN where fewer than two views see a joint)."""
+    numpy = lambda x: x.detach().double().cpu().numpy()  # noqa: E731
+    projections = projection_matrices(numpy(problem.cam_rot0[:, 0]), numpy(problem.cam_pos0[:, 0]), numpy(problem.focal0),
+                                      np.zeros((len(problem.focal0), 2)))
+    points = triangulate(numpy(problem.uv), numpy(problem.weight), projections[:, None])
     return torch.as_tensor(points, device=problem.uv.device)
 
 
@@ -901,8 +892,7 @@ def _epipolar_cameras(uv: np.ndarray, confidence: np.ndarray, focal: np.ndarray,
 def _root_deviation_deg(refined: np.ndarray, network: np.ndarray, reliable: np.ndarray) -> float:
     """Largest over views of the median over reliable frames of the angle between ``(K, T, 3, 3)``
     refined and network root rotations in each camera, degrees (NaN when no frame is reliable)."""
-    cos = (np.einsum("ktij,ktij->kt", refined.astype(np.float64), network.astype(np.float64)) - 1.0) / 2.0
-    angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    angle = rotation_angle_deg(refined.astype(np.float64), network.astype(np.float64))
     per_view = [np.median(angle[k][reliable[k]]) for k in range(len(angle)) if reliable[k].any()]
     return float(np.max(per_view)) if per_view else float("nan")
 

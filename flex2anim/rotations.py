@@ -281,3 +281,11 @@ def rotvec_to_matrix(rotvec: torch.Tensor) -> torch.Tensor:
     skew = cross_matrix(rotvec)
     eye = torch.eye(3, dtype=rotvec.dtype, device=rotvec.device)
     return eye + a * skew + b * (skew @ skew)
+
+
+def rotation_angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``(...)`` geodesic angle in degrees between rotation matrices ``a`` and ``b`` ``(..., 3, 3)`` (numpy)."""
+    rel = np.swapaxes(a, -1, -2) @ b
+    cos = (np.trace(rel, axis1=-2, axis2=-1) - 1.0) / 2.0
+    skew = np.stack([rel[..., 2, 1] - rel[..., 1, 2], rel[..., 0, 2] - rel[..., 2, 0], rel[..., 1, 0] - rel[..., 0, 1]], -1)
+    return np.degrees(np.arctan2(np.linalg.norm(skew, axis=-1) / 2.0, cos))

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from flex2anim.rotations import rotation_angle_deg
 from flex2anim.skeleton import INPUT_INDICES, INPUT_JOINT_NAMES
 
 #: Points evaluated, as indices into ``skeleton.POINT_NAMES`` (H36M 17, then the big toes).
@@ -244,14 +245,6 @@ def contact_f1(pred: np.ndarray, gt: np.ndarray, threshold: float = 0.5) -> floa
     tp = float(np.sum(pred & gt))
     wrong = float(np.sum(pred ^ gt))
     return 1.0 if tp + wrong == 0 else 2.0 * tp / (2.0 * tp + wrong)
-
-
-def rotation_angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``(...)`` geodesic angle in degrees between rotation matrices ``a`` and ``b`` ``(..., 3, 3)``."""
-    rel = np.swapaxes(a, -1, -2) @ b
-    cos = (np.trace(rel, axis1=-2, axis2=-1) - 1.0) / 2.0
-    skew = np.stack([rel[..., 2, 1] - rel[..., 1, 2], rel[..., 0, 2] - rel[..., 2, 0], rel[..., 1, 0] - rel[..., 0, 1]], -1)
-    return np.degrees(np.arctan2(np.linalg.norm(skew, axis=-1) / 2.0, cos))
 
 
 def relative_rotations(cam_from_world: np.ndarray) -> np.ndarray:
