@@ -1,9 +1,9 @@
 """Bundle adjustment with the person as the calibration object, solved by Levenberg-Marquardt.
 
-The unknowns are free 3D points per frame (a person's joints), one static pinhole camera per view
-(world-from-camera rotation, centre, focal length in image units) and the lengths of a few rigid
-bones shared by all frames (each a pair of points one bone apart).  The objective, a sum of squared
-normalised errors:
+The unknowns are free 3D points per frame (a person's joints), one pinhole camera per view
+(world-from-camera rotation and centre: one pose for the clip if the view is *static*, one per frame
+if it is *moving*; a focal length in image units for the clip) and the lengths of a few rigid bones
+shared by all frames (each a pair of points one bone apart).  The objective, a sum of squared normalised errors:
 
 * confidence-weighted Geman-McClure reprojection error of every point in every view (image units,
   perspective projection :func:`flex2anim.camera.project`), the robust scale annealed from large to
@@ -11,12 +11,16 @@ normalised errors:
 * the rigid bones: each pair's distance near its bone's length in every frame;
 * priors: the points near a given body (weak: it fixes the gauge), the bone lengths' log ratios to
   their start (the lengths' geometric mean is fixed: absolute scale is not observable), the focal
-  lengths' log ratios to their start.
+  lengths' log ratios to their start, and for a moving view small accelerations of its rotation
+  (the change of ``log(R_t^T R_{t+1})`` from frame to frame: a steady pan costs nothing) and centre.  (A
+  zooming camera is fitted as one moving closer: the root-relative body it sees is the same.)
 
 No residual couples two frames' points, so the normal equations have one dense ``3N x 3N`` block
-per frame plus the cameras' and bones' globals; the points are eliminated with the Schur complement
-(Triggs et al., "Bundle adjustment, a modern synthesis", 2000), which makes each step cost a batch of
-small Cholesky solves.  Camera rotations are updated multiplicatively, ``R <- R exp([delta]_x)``.
+per frame; the points are eliminated with the Schur complement (Triggs et al., "Bundle adjustment,
+a modern synthesis", 2000).  What is left couples the static cameras and the bones with everything,
+and a moving view's frame with its neighbours two frames either side: a small dense system when no
+view moves, else a sparse banded one with a dense border (solved by a sparse LU).  Rotations are
+updated multiplicatively, ``R <- R exp([delta]_x)``.
 
 Everything is float64 torch; shapes: ``K`` views, ``T`` frames, ``N`` points, ``B`` rigid bones.
 """
@@ -32,7 +36,7 @@ from scipy import sparse
 from scipy.sparse import linalg as sparse_linalg
 
 from flex2anim.camera import MIN_DEPTH, project, world_to_camera
-from flex2anim.rotations import cross_matrix, rotvec_to_matrix
+from flex2anim.rotations import cross_matrix, rotvec_to_inverse_right_jacobian, rotvec_to_matrix, small_matrix_to_rotvec
 
 #: Parameters of one camera in the solve: rotation correction (3), centre correction (3), log focal (1).
 CAMERA_PARAMETERS = 7
@@ -49,13 +53,15 @@ class BundleProblem:
         weight: ``(K, T, N)`` confidences (0: missing).
         points: ``(T, N, 3)`` points, world, metres.
         prior_points: ``(T, N, 3)`` where the point prior pulls (the network's body), metres.
-        cam_rot: ``(K, 3, 3)`` world-from-camera rotations.
-        cam_pos: ``(K, 3)`` camera centres, metres.
+        cam_rot: ``(K, T, 3, 3)`` world-from-camera rotations (the same in every frame of a static view).
+        cam_pos: ``(K, T, 3)`` camera centres, metres.
         focal: ``(K,)`` focal lengths, image units.
         lengths: ``(B,)`` rigid bone lengths, metres.
         prior_lengths: ``(B,)`` where the bone prior pulls, metres.
         prior_focal: ``(K,)`` where the focal prior pulls, image units.
         pairs: ``(P, 3)`` long: child point, parent point, bone (index into ``lengths``).
+        moving: ``(K,)`` bool: the views with a camera per frame.
+        rate: frames per second (the moving cameras' accelerations).
     """
 
     uv: torch.Tensor
@@ -69,6 +75,17 @@ class BundleProblem:
     prior_lengths: torch.Tensor
     prior_focal: torch.Tensor
     pairs: torch.Tensor
+    moving: torch.Tensor
+    rate: float = 30.0
+
+    def __post_init__(self) -> None:
+        views, frames = self.uv.shape[:2]
+        if self.cam_rot.shape != (views, frames, 3, 3) or self.cam_pos.shape != (views, frames, 3) or \
+                self.focal.shape != (views,):
+            raise ValueError(f"camera poses must be per view and frame, ({views}, {frames}, ...), focal lengths per view: got rotations "
+                             f"{tuple(self.cam_rot.shape)}, centres {tuple(self.cam_pos.shape)}, focal {tuple(self.focal.shape)}")
+        if self.moving.shape != (views,):
+            raise ValueError(f"moving must be ({views},), got {tuple(self.moving.shape)}")
 
 
 @dataclass(frozen=True)
@@ -82,6 +99,8 @@ class BundleSettings:
         point_sigma: spread of the points around ``prior_points``, metres.
         bone_sigma: spread of the bone lengths around ``prior_lengths``, log units.
         focal_sigma: spread of the focal lengths around ``prior_focal``, log units.
+        camera_acceleration_sigma: a moving camera's centre acceleration spread, metres / s^2, and
+            its rotation's, radians / s^2.
         free_cameras: the cameras, focal lengths and bones move (else only the points: a triangulation).
         free_focal: the focal lengths move (with ``free_cameras``).
         stages: robust scales, geometric from ``robust_start`` to ``robust_end``.
@@ -95,6 +114,7 @@ class BundleSettings:
     point_sigma: float
     bone_sigma: float
     focal_sigma: float
+    camera_acceleration_sigma: float = 3.0
     free_cameras: bool = True
     free_focal: bool = True
     stages: int = 8
@@ -102,7 +122,7 @@ class BundleSettings:
 
     def __post_init__(self) -> None:
         if min(self.noise, self.robust_start, self.robust_end, self.rigid_sigma, self.point_sigma, self.bone_sigma,
-               self.focal_sigma) <= 0:
+               self.focal_sigma, self.camera_acceleration_sigma) <= 0:
             raise ValueError("bundle adjustment spreads and robust scales must be positive")
         if self.stages < 1 or self.iterations < 0:
             raise ValueError(f"need at least one stage and no negative iterations, got {self.stages}, {self.iterations}")
@@ -118,7 +138,7 @@ def robust_scales(settings: BundleSettings) -> list[float]:
 
 def _reprojection(problem: BundleProblem) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Camera-frame points ``(K, T, N, 3)``, projections and residuals ``(K, T, N, 2)``."""
-    in_cam = world_to_camera(problem.points[None], problem.cam_rot[:, None], problem.cam_pos[:, None])
+    in_cam = world_to_camera(problem.points[None], problem.cam_rot, problem.cam_pos)
     uv = project(in_cam, problem.focal[:, None])
     return in_cam, uv, uv - problem.uv
 
@@ -140,6 +160,26 @@ def geman_mcclure(squared: torch.Tensor, scale: float) -> torch.Tensor:
     return squared * s2 / (squared + s2)
 
 
+def _second_difference(x: torch.Tensor) -> torch.Tensor:
+    """``x[:, t+1] - 2 x[:, t] + x[:, t-1]`` along axis 1 of ``(K, T, ...)``."""
+    return x[:, 2:] - 2.0 * x[:, 1:-1] + x[:, :-2]
+
+
+def _angular_velocity(rotations: torch.Tensor) -> torch.Tensor:
+    """``(K, T - 1, 3)`` ``log(R_t^T R_{t+1})`` of ``(K, T, 3, 3)`` rotations: radians per frame, camera frame."""
+    return small_matrix_to_rotvec(rotations[:, :-1].transpose(-1, -2) @ rotations[:, 1:])
+
+
+def _camera_smoothness(problem: BundleProblem, settings: BundleSettings) -> torch.Tensor:
+    """The moving views' acceleration cost (a scalar)."""
+    moving = problem.moving
+    if not bool(moving.any()) or problem.uv.shape[1] < 3:
+        return problem.points.new_zeros(())
+    rate2 = problem.rate**2
+    total = ((_angular_velocity(problem.cam_rot[moving]).diff(dim=1) * rate2 / settings.camera_acceleration_sigma) ** 2).sum()
+    return total + ((_second_difference(problem.cam_pos[moving]) * rate2 / settings.camera_acceleration_sigma) ** 2).sum()
+
+
 def cost(problem: BundleProblem, settings: BundleSettings, robust: float) -> torch.Tensor:
     """The objective (a scalar): robust reprojection plus rigid bones plus priors."""
     _, _, residual = _reprojection(problem)
@@ -149,16 +189,120 @@ def cost(problem: BundleProblem, settings: BundleSettings, robust: float) -> tor
     total = total + (((problem.points - problem.prior_points) / settings.point_sigma) ** 2).sum()
     bones = _log_ratio(problem.lengths, problem.prior_lengths)
     total = total + (((bones - bones.mean()) / settings.bone_sigma) ** 2).sum()
-    return total + ((_log_ratio(problem.focal, problem.prior_focal) / settings.focal_sigma) ** 2).sum()
+    total = total + ((_log_ratio(problem.focal, problem.prior_focal) / settings.focal_sigma) ** 2).sum()
+    return total + _camera_smoothness(problem, settings)
 
 
-def _normal_equations(problem: BundleProblem, settings: BundleSettings, robust: float):
-    """Gauss-Newton normal equations of the IRLS-weighted objective at the current values.
+def parameter_layout(moving: np.ndarray, frames: int, bones: int) -> tuple[np.ndarray, int]:
+    """Where each frame's camera and bone parameters sit in the vector of unknowns (the points aside).
+
+    First the parameters shared by all frames (the static views' 7 each, the moving views' focal
+    lengths, the bones'), then the moving views' rotations and centres frame by frame (so that the
+    system is banded in time).
 
     Returns:
-        ``Hpp (T, 3N, 3N), Hpg (T, 3N, G), Hgg (G, G), gp (T, 3N), gg (G,)`` with
-        ``G = 7 K + B`` globals (per camera: rotation, centre, log focal; then the log bone lengths).
+        ``((T, 7 K + B) indices, number of unknowns)``: row ``t`` lists view 0's 7 parameters
+        (rotation, centre, log focal), view 1's, ..., then the bones'.
     """
+    views = len(moving)
+    static, moving_views = np.flatnonzero(~moving), np.flatnonzero(moving)
+    layout = np.empty((frames, views, CAMERA_PARAMETERS), dtype=np.int64)
+    layout[:, static] = CAMERA_PARAMETERS * np.arange(len(static))[:, None] + np.arange(CAMERA_PARAMETERS)
+    offset = CAMERA_PARAMETERS * len(static)
+    layout[:, moving_views, 6] = offset + np.arange(len(moving_views))
+    offset += len(moving_views)
+    bone_index = np.broadcast_to(offset + np.arange(bones), (frames, bones))
+    offset += bones
+    pose = CAMERA_PARAMETERS - 1
+    slots = (np.arange(frames)[:, None, None] * len(moving_views) + np.arange(len(moving_views))[:, None]) * pose
+    layout[:, moving_views, :pose] = offset + slots + np.arange(pose)
+    return np.concatenate([layout.reshape(frames, -1), bone_index], axis=1), offset + frames * len(moving_views) * pose
+
+
+@dataclass(frozen=True)
+class _System:
+    """Gauss-Newton normal equations of the IRLS-weighted objective at the current values.
+
+    Attributes:
+        hpp: ``(T, 3N, 3N)`` points' blocks; gp: ``(T, 3N)``.
+        hpl: ``(T, 3N, L)`` points against the frame's ``L = 7 K + B`` camera and bone parameters.
+        hll: ``(T, L, L)`` those parameters' own per-frame terms (reprojection, rigid bones); gl: ``(T, L)``.
+        prior: ``(U, U)`` sparse priors and smoothness over the ``U`` unknowns; gprior: ``(U,)``.
+        layout: ``(T, L)`` :func:`parameter_layout`.
+    """
+
+    hpp: torch.Tensor
+    gp: torch.Tensor
+    hpl: torch.Tensor
+    hll: torch.Tensor
+    gl: torch.Tensor
+    prior: sparse.csr_matrix
+    gprior: np.ndarray
+    layout: np.ndarray
+
+
+def _angular_velocity_jacobian(rotations: np.ndarray) -> sparse.csr_matrix:
+    """``(3 (T - 1), 3 T)``: d log(R_t^T R_{t+1}) / d(d_t, d_{t+1}) for ``R_t <- R_t exp([d_t]_x)``,
+    ``(T, 3, 3)`` rotations: ``J_r^-1(w_t)`` for ``d_{t+1}``, ``-J_r^-1(w_t) Q_t^T`` for ``d_t``,
+    ``Q_t = R_t^T R_{t+1}``."""
+    frames = len(rotations)
+    relative = np.swapaxes(rotations[:-1], -1, -2) @ rotations[1:]
+    inverse = rotvec_to_inverse_right_jacobian(small_matrix_to_rotvec(relative))
+    blocks = np.concatenate([-inverse @ np.swapaxes(relative, -1, -2), inverse], axis=-1)  # (T - 1, 3, 6)
+    rows = np.broadcast_to(3 * np.arange(frames - 1)[:, None, None] + np.arange(3)[:, None], blocks.shape)
+    cols = np.broadcast_to(3 * np.arange(frames - 1)[:, None, None] + np.arange(6), blocks.shape)
+    return sparse.csr_matrix((blocks.reshape(-1), (rows.reshape(-1), cols.reshape(-1))), shape=(3 * (frames - 1), 3 * frames))
+
+
+def _prior_terms(problem: BundleProblem, settings: BundleSettings, layout: np.ndarray, size: int
+                 ) -> tuple[sparse.csr_matrix, np.ndarray]:
+    """The priors' and smoothness terms' Hessian ``(U, U)`` and gradient ``(U,)`` (float64 numpy)."""
+    numpy = lambda x: x.detach().double().cpu().numpy()  # noqa: E731
+    views, frames = problem.uv.shape[:2]
+    bones = problem.lengths.shape[0]
+    rows, cols, values = [], [], []
+    gradient = np.zeros(size)
+
+    def add(jacobian: sparse.spmatrix, residual: np.ndarray, index: np.ndarray) -> None:
+        """A block of residuals ``residual`` with ``jacobian`` over the unknowns ``index``."""
+        hessian = (jacobian.T @ jacobian).tocoo()
+        rows.append(index[hessian.row])
+        cols.append(index[hessian.col])
+        values.append(hessian.data)
+        np.add.at(gradient, index, jacobian.T @ residual)
+
+    # Bone lengths: the log ratios' spread around their mean, and a stiff ridge on their mean.
+    bone_index = layout[0, views * CAMERA_PARAMETERS:]
+    log_bones = numpy(_log_ratio(problem.lengths, problem.prior_lengths))
+    centred = np.eye(bones) - 1.0 / bones
+    add(sparse.csr_matrix(centred / settings.bone_sigma), centred @ log_bones / settings.bone_sigma, bone_index)
+    ridge = np.sqrt(_MEAN_RIDGE) * np.ones((1, bones))
+    add(sparse.csr_matrix(ridge), ridge @ log_bones, bone_index)
+    # Focal lengths.
+    focal_index = layout[0, CAMERA_PARAMETERS - 1: views * CAMERA_PARAMETERS: CAMERA_PARAMETERS]
+    log_focal = numpy(_log_ratio(problem.focal, problem.prior_focal))
+    add(sparse.identity(views, format="csr") / settings.focal_sigma, log_focal / settings.focal_sigma, focal_index)
+    # Moving views: accelerations of rotation and centre.
+    if frames >= 3:
+        rate2 = problem.rate**2
+        second = sparse.diags([1.0, -2.0, 1.0], [0, 1, 2], shape=(frames - 2, frames))
+        first = sparse.diags([-1.0, 1.0], [0, 1], shape=(frames - 2, frames - 1))
+        rotations, centres = numpy(problem.cam_rot), numpy(problem.cam_pos)
+        for k in np.flatnonzero(numpy(problem.moving).astype(bool)):
+            index = layout[:, k * CAMERA_PARAMETERS: k * CAMERA_PARAMETERS + 6].reshape(-1)  # (T * 6,)
+            scale = rate2 / settings.camera_acceleration_sigma
+            velocity = small_matrix_to_rotvec(np.swapaxes(rotations[k, :-1], -1, -2) @ rotations[k, 1:])
+            change = sparse.kron(first, sparse.eye(3))
+            pick = sparse.kron(sparse.eye(frames), sparse.csr_matrix(np.eye(6)[:3]))
+            add(change @ _angular_velocity_jacobian(rotations[k]) @ pick * scale, (first @ velocity).reshape(-1) * scale, index)
+            pick = sparse.kron(sparse.eye(frames), sparse.csr_matrix(np.eye(6)[3:]))
+            add(sparse.kron(second, sparse.eye(3)) @ pick * scale, (second @ centres[k]).reshape(-1) * scale, index)
+    prior = sparse.coo_matrix((np.concatenate(values), (np.concatenate(rows), np.concatenate(cols))), shape=(size, size))
+    return prior.tocsr(), gradient
+
+
+def _normal_equations(problem: BundleProblem, settings: BundleSettings, robust: float) -> _System:
+    """The :class:`_System` of the problem at robust scale ``robust``."""
     views, frames, points = problem.weight.shape
     bones = problem.lengths.shape[0]
     dtype, device = problem.points.dtype, problem.points.device
@@ -176,7 +320,7 @@ def _normal_equations(problem: BundleProblem, settings: BundleSettings, robust: 
     # d(uv)/d(camera point): f / z [[1, 0, -x/z], [0, 1, -y/z]]
     d_proj = torch.stack([torch.stack([one, zeros, -q[..., 0]], -1), torch.stack([zeros, one, -q[..., 1]], -1)], -2)
     d_proj = d_proj * (f / depth[..., None, None])  # (K, T, N, 2, 3)
-    rot_t = problem.cam_rot.transpose(-1, -2)[:, None, None]
+    rot_t = problem.cam_rot.transpose(-1, -2)[:, :, None]
     j_point = d_proj @ rot_t  # (K, T, N, 2, 3)
     j_rot = d_proj @ cross_matrix(in_cam)  # R exp([d]) -> X_cam moves by [X_cam]_x d
     j_cam = torch.cat([j_rot, -j_point, uv[..., None]], dim=-1)  # (K, T, N, 2, 7)
@@ -187,10 +331,10 @@ def _normal_equations(problem: BundleProblem, settings: BundleSettings, robust: 
     eye_n = torch.eye(points, dtype=dtype, device=device)
     hpp = torch.einsum("ab,taij->taibj", eye_n, diag)  # (T, N, 3, N, 3)
     gp = (wj_point.transpose(-1, -2) @ residual[..., None])[..., 0].sum(0)  # (T, N, 3)
-    # Points-cameras block and the cameras' own.
+    # Points-cameras block and the cameras' own, per frame.
     hpc = torch.einsum("ktnai,ktnaj->tnikj", wj_point, j_cam)  # (T, N, 3, K, 7)
-    hcc = torch.einsum("ktnai,ktnaj->kij", wj_cam, j_cam)  # (K, 7, 7)
-    gc = torch.einsum("ktnai,ktna->ki", wj_cam, residual)  # (K, 7)
+    hcc = torch.einsum("ktnai,ktnaj->tkij", wj_cam, j_cam)  # (T, K, 7, 7)
+    gc = torch.einsum("ktnai,ktna->tki", wj_cam, residual)  # (T, K, 7)
     # Rigid bones: e = (|p_c - p_p| - L_b) / sigma.
     span, distance, length = _rigid(problem)
     child, parent, bone = problem.pairs.unbind(-1)
@@ -201,76 +345,98 @@ def _normal_equations(problem: BundleProblem, settings: BundleSettings, robust: 
     incidence[torch.arange(len(problem.pairs)), parent] = -1.0
     hpp = hpp + torch.einsum("pa,pb,tpi,tpj->taibj", incidence, incidence, unit, unit)
     gp = gp + torch.einsum("pa,tpi,tp->tai", incidence, unit, error)
-    # de/d(log L_b) = -L_b / sigma (the geometric mean's direction is fixed by a ridge below).
+    # de/d(log L_b) = -L_b / sigma (the geometric mean's direction is fixed by the prior's ridge).
     j_bone = torch.zeros(frames, len(problem.pairs), bones, dtype=dtype, device=device)
     j_bone[:, torch.arange(len(problem.pairs)), bone] = -length / settings.rigid_sigma
     hpb = torch.einsum("pa,tpi,tpb->taib", incidence, unit, j_bone)  # (T, N, 3, B)
-    hbb = torch.einsum("tpa,tpb->ab", j_bone, j_bone)
-    gb = torch.einsum("tpb,tp->b", j_bone, error)
-    # Priors.
+    # The point prior.
     hpp = hpp.reshape(frames, 3 * points, 3 * points)
     hpp = hpp + torch.eye(3 * points, dtype=dtype, device=device) / settings.point_sigma**2
     gp = gp.reshape(frames, 3 * points) + (problem.points - problem.prior_points).reshape(frames, -1) / settings.point_sigma**2
-    centred = torch.eye(bones, dtype=dtype, device=device) - 1.0 / bones
-    log_bones = _log_ratio(problem.lengths, problem.prior_lengths)
-    # The geometric mean of the lengths stays the prior's (a stiff ridge; the step is projected too).
-    hbb = hbb + centred / settings.bone_sigma**2 + _MEAN_RIDGE * torch.ones(bones, bones, dtype=dtype, device=device)
-    gb = gb + centred @ log_bones / settings.bone_sigma**2 + _MEAN_RIDGE * log_bones.sum()
-    log_focal = _log_ratio(problem.focal, problem.prior_focal)
-    hcc[:, 6, 6] += 1.0 / settings.focal_sigma**2
-    gc[:, 6] += log_focal / settings.focal_sigma**2
-    globals_ = views * CAMERA_PARAMETERS + bones
-    hpg = torch.cat([hpc.reshape(frames, 3 * points, views * CAMERA_PARAMETERS),
-                     hpb.reshape(frames, 3 * points, bones)], dim=-1)
-    hgg = torch.zeros(globals_, globals_, dtype=dtype, device=device)
-    hgg[: views * CAMERA_PARAMETERS, : views * CAMERA_PARAMETERS] = torch.block_diag(*hcc)
-    hgg[views * CAMERA_PARAMETERS:, views * CAMERA_PARAMETERS:] = hbb
-    gg = torch.cat([gc.reshape(-1), gb])
-    return hpp, hpg, hgg, gp, gg
+    cams = views * CAMERA_PARAMETERS
+    hll = torch.zeros(frames, cams + bones, cams + bones, dtype=dtype, device=device)
+    for k in range(views):
+        block = slice(k * CAMERA_PARAMETERS, (k + 1) * CAMERA_PARAMETERS)
+        hll[:, block, block] = hcc[:, k]
+    hll[:, cams:, cams:] = torch.einsum("tpa,tpb->tab", j_bone, j_bone)
+    gl = torch.cat([gc.reshape(frames, cams), torch.einsum("tpb,tp->tb", j_bone, error)], dim=-1)
+    hpl = torch.cat([hpc.reshape(frames, 3 * points, cams), hpb.reshape(frames, 3 * points, bones)], dim=-1)
+    layout, size = parameter_layout(problem.moving.cpu().numpy().astype(bool), frames, bones)
+    prior, gprior = _prior_terms(problem, settings, layout, size)
+    return _System(hpp, gp, hpl, hll, gl, prior, gprior, layout)
 
 
-def _frozen(problem: BundleProblem, settings: BundleSettings) -> torch.Tensor:
-    """``(G,)`` bool: the globals held fixed."""
+def gradient(system: _System) -> tuple[torch.Tensor, np.ndarray]:
+    """``J^T r`` of the system: ``((T, 3N) points, (U,) the other unknowns)``."""
+    g = system.gprior.copy()
+    np.add.at(g, system.layout.reshape(-1), system.gl.detach().cpu().numpy().reshape(-1))
+    return system.gp, g
+
+
+def _frozen(problem: BundleProblem, settings: BundleSettings, layout: np.ndarray, size: int) -> np.ndarray:
+    """``(U,)`` bool: the unknowns held fixed."""
     views = problem.cam_rot.shape[0]
-    frozen = torch.zeros(views * CAMERA_PARAMETERS + problem.lengths.shape[0], dtype=torch.bool, device=problem.points.device)
+    frozen = np.zeros(size, dtype=bool)
     if not settings.free_cameras:
         frozen[:] = True
     elif not settings.free_focal:
-        frozen[6: views * CAMERA_PARAMETERS: CAMERA_PARAMETERS] = True
+        frozen[layout[0, CAMERA_PARAMETERS - 1: views * CAMERA_PARAMETERS: CAMERA_PARAMETERS]] = True
     return frozen
 
 
-def _step(problem: BundleProblem, settings: BundleSettings, equations, damping: float) -> BundleProblem:
+def _scatter(blocks: np.ndarray, layout: np.ndarray, size: int, static: bool) -> np.ndarray | sparse.csr_matrix:
+    """Sum per-frame ``(T, L, L)`` blocks into the ``(U, U)`` system (dense when every frame shares
+    its unknowns: no view moves)."""
+    if static:
+        out = np.zeros((size, size))
+        out[np.ix_(layout[0], layout[0])] = blocks.sum(0)
+        return out
+    frames, width = layout.shape
+    rows = np.broadcast_to(layout[:, :, None], (frames, width, width)).reshape(-1)
+    cols = np.broadcast_to(layout[:, None, :], (frames, width, width)).reshape(-1)
+    return sparse.coo_matrix((blocks.reshape(-1), (rows, cols)), shape=(size, size)).tocsr()
+
+
+def _step(problem: BundleProblem, settings: BundleSettings, system: _System, damping: float) -> BundleProblem:
     """The problem moved by one damped Gauss-Newton step (Schur complement on the points)."""
-    hpp, hpg, hgg, gp, gg = equations
-    frames, size = gp.shape
+    frames, width = system.layout.shape
     views = problem.cam_rot.shape[0]
-    frozen = _frozen(problem, settings)
-    hpp = hpp + damping * torch.diag_embed(torch.diagonal(hpp, dim1=-2, dim2=-1) + 1e-9)
+    size = system.prior.shape[0]
+    static = not bool(problem.moving.any())
+    hpp = system.hpp + damping * torch.diag_embed(torch.diagonal(system.hpp, dim1=-2, dim2=-1) + 1e-9)
     chol = torch.linalg.cholesky(hpp)
-    y = torch.cholesky_solve(gp[..., None], chol)[..., 0]  # Hpp^-1 gp
-    if bool(frozen.all()):
+    y = torch.cholesky_solve(system.gp[..., None], chol)[..., 0]  # Hpp^-1 gp
+    frozen = _frozen(problem, settings, system.layout, size)
+    delta = np.zeros(size)
+    if frozen.all():
         delta_points = -y
-        delta_globals = torch.zeros_like(gg)
     else:
-        free = ~frozen
-        hpg = hpg[..., free]
-        a = hgg[free][:, free]
-        a = a + damping * torch.diag(torch.diagonal(a) + 1e-9)
-        z = torch.cholesky_solve(hpg, chol)  # Hpp^-1 Hpg
-        schur = a - torch.einsum("tpi,tpj->ij", hpg, z)
-        rhs = gg[free] - torch.einsum("tpi,tp->i", hpg, y)
-        delta_globals = torch.zeros_like(gg)
-        delta_globals[free] = -torch.linalg.solve(schur, rhs)
-        delta_points = -y - torch.einsum("tpi,i->tp", z, delta_globals[free])
-    cams = delta_globals[: views * CAMERA_PARAMETERS].reshape(views, CAMERA_PARAMETERS)
-    bone_step = delta_globals[views * CAMERA_PARAMETERS:]
+        z = torch.cholesky_solve(system.hpl, chol)  # Hpp^-1 Hpl
+        reduced = system.hll - system.hpl.transpose(-1, -2) @ z
+        # Levenberg-Marquardt damping of the unknowns' own curvature (before the points' elimination).
+        diagonal = system.prior.diagonal()
+        np.add.at(diagonal, system.layout.reshape(-1),
+                  torch.diagonal(system.hll, dim1=-2, dim2=-1).cpu().numpy().reshape(-1))
+        damped = system.prior + sparse.diags(damping * (diagonal + 1e-9))
+        schur = _scatter(reduced.cpu().numpy(), system.layout, size, static)
+        schur = schur + (damped.toarray() if static else damped)
+        rhs = gradient(system)[1]
+        np.add.at(rhs, system.layout.reshape(-1), -(system.hpl.transpose(-1, -2) @ y[..., None])[..., 0].cpu().numpy().reshape(-1))
+        free = np.flatnonzero(~frozen)
+        if static:
+            delta[free] = -np.linalg.solve(schur[np.ix_(free, free)], rhs[free])
+        else:
+            delta[free] = -sparse_linalg.spsolve(sparse.csc_matrix(schur)[free][:, free], rhs[free])
+        delta_points = -y - (z @ torch.as_tensor(delta[system.layout], dtype=y.dtype, device=y.device)[..., None])[..., 0]
+    local = torch.as_tensor(delta[system.layout], dtype=y.dtype, device=y.device)  # (T, L)
+    cams = local[:, : views * CAMERA_PARAMETERS].reshape(frames, views, CAMERA_PARAMETERS).transpose(0, 1)  # (K, T, 7)
+    bone_step = local[0, views * CAMERA_PARAMETERS:]
     return replace(
         problem,
-        points=problem.points + delta_points.reshape(frames, size // 3, 3),
-        cam_rot=problem.cam_rot @ rotvec_to_matrix(cams[:, :3]),
-        cam_pos=problem.cam_pos + cams[:, 3:6],
-        focal=problem.focal * torch.exp(cams[:, 6]),
+        points=problem.points + delta_points.reshape(frames, -1, 3),
+        cam_rot=problem.cam_rot @ rotvec_to_matrix(cams[..., :3]),
+        cam_pos=problem.cam_pos + cams[..., 3:6],
+        focal=problem.focal * torch.exp(cams[:, 0, 6]),
         lengths=problem.lengths * torch.exp(bone_step - bone_step.mean()),
     )
 
@@ -288,9 +454,9 @@ def adjust(problem: BundleProblem, settings: BundleSettings, deadline: float | N
         for _ in range(settings.iterations):
             if deadline is not None and time.perf_counter() > deadline:
                 return problem
-            equations = _normal_equations(problem, settings, robust)
+            system = _normal_equations(problem, settings, robust)
             for _attempt in range(8):
-                candidate = _step(problem, settings, equations, damping)
+                candidate = _step(problem, settings, system, damping)
                 value = cost(candidate, settings, robust)
                 if bool(torch.isfinite(value)) and value < current:
                     problem, current = candidate, value
@@ -306,7 +472,7 @@ def point_information(problem: BundleProblem, settings: BundleSettings, robust: 
     """``(T, N, 3, 3)`` each point's information matrix from its own residuals (reprojection, the
     point prior and the rigid bones' diagonal part) at the current values: the inverse of its
     Gaussian uncertainty, metres^-2."""
-    hpp = _normal_equations(problem, settings, robust)[0]
+    hpp = _normal_equations(problem, settings, robust).hpp
     frames, points = problem.points.shape[:2]
     blocks = hpp.reshape(frames, points, 3, points, 3)
     index = torch.arange(points, device=hpp.device)

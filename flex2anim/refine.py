@@ -63,9 +63,6 @@ class RefineOptions:
     Attributes:
         rig: ``"auto"``, ``"static"`` or ``"moving"``, one for all views or one per view.
         iterations: Adam steps of the body fit.
-        calibration_iterations: Adam steps of the calibration stage (cameras, focal lengths, bones and
-            free joints) when a view moves; static rigs are solved by Levenberg-Marquardt
-            (:mod:`flex2anim.bundle`, a fixed schedule of a few dozen steps).
         calibration_frames: static rigs are calibrated on at most this many frames spread over the clip.
         time_budget: stop early after this many seconds (``None``: no limit).
         focal_fixed: focal lengths are held at their initial value (the user gave them).
@@ -97,7 +94,6 @@ class RefineOptions:
 
     rig: str | tuple[str, ...] = "auto"
     iterations: int = 200
-    calibration_iterations: int = 600
     calibration_frames: int = 240
     time_budget: float | None = None
     focal_fixed: bool = False
@@ -125,7 +121,7 @@ class RefineOptions:
         bad = [r for r in rigs if r not in RIGS]
         if bad or not rigs:
             raise InputError(f"rig must be one of {', '.join(RIGS)} (one, or one per view), got {self.rig!r}")
-        if self.iterations < 0 or self.calibration_iterations < 0:
+        if self.iterations < 0:
             raise InputError(f"refinement iterations must not be negative, got {self.iterations}")
         if self.time_budget is not None and not self.time_budget > 0:
             raise InputError(f"refinement time budget must be positive, got {self.time_budget}")
@@ -410,48 +406,23 @@ _POINT_SIGMA = 1.0
 _RIGID_BONES = sorted({b for _, _, b in _RIGID_PAIRS})
 
 
-def _rigid_log_corrections(corrections: torch.Tensor) -> torch.Tensor:
-    """``(NUM_BONES,)`` log-length corrections of the calibration stage: only the bones its joints
-    measure (:data:`_RIGID_PAIRS`) change, with their geometric mean kept (the scale stays the
-    network's: the other bones cannot make up for a shrinking limb)."""
-    mask = torch.zeros_like(corrections)
-    mask[_RIGID_BONES] = 1.0
-    rigid = corrections * mask
-    return (rigid - rigid.sum() / mask.sum()) * mask
-
-
-class _PointParameters(torch.nn.Module):
-    """Free variables of the calibration stage: point, camera, focal and bone corrections."""
-
-    def __init__(self, problem: _Problem) -> None:
-        super().__init__()
-        frames = problem.uv.shape[1]
-        views, cam_frames = problem.cam_rot0.shape[:2]
-        zeros = lambda *shape: torch.nn.Parameter(torch.zeros(*shape, dtype=problem.uv.dtype, device=problem.uv.device))  # noqa: E731
-        self.points = zeros(frames, len(INPUT_INDICES), 3)
-        self.bones = zeros(NUM_BONES)
-        self.cam_rot = zeros(views, cam_frames, 3)
-        self.cam_pos = zeros(views, cam_frames, 3)
-        self.log_focal = zeros(views)
-
-
-def _calibrated(problem: _Problem, options: RefineOptions, deadline: float | None, free_cameras: bool = True) -> _Problem:
+def _calibrated(problem: _Problem, options: RefineOptions, deadline: float | None, free_cameras: bool = True,
+                recalibrate: bool = False) -> _Problem:
     """The cameras and focal lengths estimated with the person as the calibration object.
 
     The body is relaxed to free 3D input joints per frame (near the network's body, rigid bones
     of one symmetric length each), which makes the cameras' problem well conditioned; the cameras,
     focal lengths and bone lengths found replace the problem's initial ones.  With
-    ``free_cameras=False`` only the joints move (the cameras were calibrated before).  Static rigs
-    are solved by Levenberg-Marquardt (:mod:`flex2anim.bundle`), rigs with a moving view by Adam
-    (a pose per frame, smooth in time).
+    ``free_cameras=False`` only the joints move; with ``recalibrate`` the problem's cameras come
+    from an earlier calibration (on other frames, or static where a view moves), so the joints start
+    from their triangulation through them rather than from the network's body.  Solved by
+    Levenberg-Marquardt (:mod:`flex2anim.bundle`; a moving view has a pose per frame, smooth in time).
     """
     with torch.no_grad():
         body = body_points(problem.local0, problem.bones0)
         start = (body @ problem.root_rot0.transpose(-1, -2) + problem.root_pos0[:, None])[:, list(INPUT_INDICES)]
-    if bool(problem.moving.any()):
-        cam_rot, cam_pos, focal, bones, points = _calibrated_moving(problem, start, options, deadline, free_cameras)
-    else:
-        cam_rot, cam_pos, focal, bones, points = _calibrated_static(problem, start, options, deadline, free_cameras)
+    cam_rot, cam_pos, focal, bones, points = _bundle_adjusted(problem, start, options, deadline, free_cameras,
+                                                              recalibrate or not free_cameras)
     with torch.no_grad():
         # The world root follows: each frame's network body aligned with the calibrated points.
         root_rot, root_pos = _align_bodies(body[:, list(INPUT_INDICES)], points, problem.weight.sum(0))
@@ -461,7 +432,7 @@ def _calibrated(problem: _Problem, options: RefineOptions, deadline: float | Non
                                                                              dtype=local.dtype, device=local.device))
 
 
-#: Levenberg-Marquardt schedule of the static calibration: robust scales, and steps per scale.
+#: Levenberg-Marquardt schedule of the calibration: robust scales, and steps per scale.
 _BUNDLE_STAGES = 8
 _BUNDLE_STEPS = 4
 #: The same for the joints alone through calibrated cameras (a robust triangulation).
@@ -469,27 +440,30 @@ _TRIANGULATION_STAGES = 3
 _TRIANGULATION_STEPS = 3
 
 
-def _calibrated_static(problem: _Problem, start: torch.Tensor, options: RefineOptions, deadline: float | None,
-                       free_cameras: bool) -> tuple[torch.Tensor, ...]:
-    """Static cameras and free joints by bundle adjustment: ``(cam_rot (K, 1, 3, 3), cam_pos (K, 1, 3),
-    focal (K,), bones (NUM_BONES,), points (T, N, 3))`` in the problem's dtype."""
+def _bundle_adjusted(problem: _Problem, start: torch.Tensor, options: RefineOptions, deadline: float | None,
+                     free_cameras: bool, triangulate_start: bool) -> tuple[torch.Tensor, ...]:
+    """Cameras and free joints by bundle adjustment: ``(cam_rot (K, 1 or T, 3, 3), cam_pos (K, 1 or T, 3),
+    focal (K,), bones (NUM_BONES,), points (T, N, 3))`` in the problem's dtype (a pose per frame
+    where some view moves)."""
     f64 = lambda x: x.detach().to(torch.float64)  # noqa: E731
     rigid = torch.tensor([(c, p, _RIGID_BONES.index(b)) for c, p, b in _RIGID_PAIRS], device=start.device)
     lengths = f64(problem.bones0[_RIGID_BONES])
-    if not free_cameras:
+    if triangulate_start:
         # Through calibrated cameras the joints start from their linear triangulation (the network's
         # body can be far off where its cameras were), where two views see them.
         start = torch.where(torch.isfinite(triangulated := _triangulated(problem)), triangulated, f64(start))
+    views, frames = problem.uv.shape[:2]
     bundle = BundleProblem(
         uv=f64(problem.uv), weight=f64(problem.weight), points=f64(start), prior_points=f64(start),
-        cam_rot=f64(problem.cam_rot0[:, 0]), cam_pos=f64(problem.cam_pos0[:, 0]), focal=f64(problem.focal0),
-        lengths=lengths, prior_lengths=lengths, prior_focal=f64(problem.focal0), pairs=rigid,
+        cam_rot=f64(problem.cam_rot0).expand(views, frames, 3, 3), cam_pos=f64(problem.cam_pos0).expand(views, frames, 3),
+        focal=f64(problem.focal0), lengths=lengths, prior_lengths=lengths, prior_focal=f64(problem.focal0), pairs=rigid,
+        moving=problem.moving.clone(), rate=problem.fps,
     )
     settings = BundleSettings(
         noise=options.noise_px, robust_start=options.robust_start, robust_end=options.robust_end,
         rigid_sigma=_RIGID_SIGMA, point_sigma=_POINT_SIGMA, bone_sigma=options.bone_sigma,
-        focal_sigma=options.focal_prior_sigma, free_cameras=free_cameras, free_focal=not options.focal_fixed,
-        stages=_BUNDLE_STAGES if free_cameras else _TRIANGULATION_STAGES,
+        focal_sigma=options.focal_prior_sigma, camera_acceleration_sigma=options.camera_acceleration_sigma,
+        free_cameras=free_cameras, free_focal=not options.focal_fixed, stages=_BUNDLE_STAGES if free_cameras else _TRIANGULATION_STAGES,
         iterations=_BUNDLE_STEPS if free_cameras else _TRIANGULATION_STEPS,
     )
     solved = adjust(bundle, settings, deadline)
@@ -500,65 +474,23 @@ def _calibrated_static(problem: _Problem, start: torch.Tensor, options: RefineOp
     dtype = problem.uv.dtype
     bones = problem.bones0.clone()
     bones[_RIGID_BONES] = solved.lengths.to(dtype)
-    return (solved.cam_rot[:, None].to(dtype), solved.cam_pos[:, None].to(dtype), solved.focal.to(dtype), bones,
-            solved.points.to(dtype))
+    moving = problem.moving
+    cam_rot = torch.where(moving[:, None, None, None], solved.cam_rot, solved.cam_rot[:, :1])
+    cam_pos = torch.where(moving[:, None, None], solved.cam_pos, solved.cam_pos[:, :1])
+    if not bool(moving.any()):
+        cam_rot, cam_pos = cam_rot[:, :1], cam_pos[:, :1]
+    return cam_rot.to(dtype), cam_pos.to(dtype), solved.focal.to(dtype), bones, solved.points.to(dtype)
 
 
 def _triangulated(problem: _Problem) -> torch.Tensor:
-    """``(T, N, 3)`` float64 linear triangulation of the input joints through the problem's static
+    """``(T, N, 3)`` float64 linear triangulation of the input joints through the problem's
     cameras (image units: the principal point at 0; NaN where fewer than two views see a joint)."""
     numpy = lambda x: x.detach().double().cpu().numpy()  # noqa: E731
-    projections = projection_matrices(numpy(problem.cam_rot0[:, 0]), numpy(problem.cam_pos0[:, 0]), numpy(problem.focal0),
-                                      np.zeros((len(problem.focal0), 2)))
-    points = triangulate(numpy(problem.uv), numpy(problem.weight), projections[:, None])
+    views, poses = problem.cam_rot0.shape[:2]
+    projections = projection_matrices(numpy(problem.cam_rot0), numpy(problem.cam_pos0),
+                                      np.repeat(numpy(problem.focal0)[:, None], poses, axis=1), np.zeros((views, poses, 2)))
+    points = triangulate(numpy(problem.uv), numpy(problem.weight), projections)
     return torch.as_tensor(points, device=problem.uv.device)
-
-
-def _calibrated_moving(problem: _Problem, start: torch.Tensor, options: RefineOptions, deadline: float | None,
-                       free_cameras: bool) -> tuple[torch.Tensor, ...]:
-    """As :func:`_calibrated_static` with a camera pose per frame for the moving views, by Adam."""
-    params = _PointParameters(problem)
-    still = ~problem.moving[:, None, None]
-    child = [c for c, _, _ in _RIGID_PAIRS]
-    parent = [p for _, p, _ in _RIGID_PAIRS]
-    bone = [b for _, _, b in _RIGID_PAIRS]
-    rate2 = problem.fps**2
-
-    def cameras() -> tuple[torch.Tensor, torch.Tensor]:
-        cam_rot = problem.cam_rot0 @ rotvec_to_matrix(torch.where(still, params.cam_rot.mean(1, keepdim=True), params.cam_rot))
-        return cam_rot, problem.cam_pos0 + torch.where(still, params.cam_pos.mean(1, keepdim=True), params.cam_pos)
-
-    def loss_at(robust: float) -> torch.Tensor:
-        frames = problem.uv.shape[1]
-        cam_rot, cam_pos = cameras()
-        focal = problem.focal0 * torch.exp(params.log_focal)
-        points = start + params.points
-        uv = project(world_to_camera(points[None], cam_rot, cam_pos), focal[:, None])
-        squared = ((uv - problem.uv) ** 2).sum(-1)
-        data = (problem.weight * geman_mcclure(squared, robust)).sum() / options.noise_px**2
-        lengths = problem.bones0 * torch.exp(_rigid_log_corrections(params.bones))
-        span = (points[:, child] - points[:, parent]).norm(dim=-1)
-        prior = ((span - lengths[bone]) ** 2).sum() / _RIGID_SIGMA**2
-        prior = prior + (params.points**2).sum() / _POINT_SIGMA**2
-        # Smoothness; it would also shrink the whole scene (which the 2D cannot see), were it not for the tight bones.
-        prior = prior + ((_second_difference(points, 0) * rate2) ** 2).sum() / options.acceleration_sigma**2
-        prior = prior + (_rigid_log_corrections(params.bones) ** 2).sum() / options.bone_sigma**2
-        if not options.focal_fixed:
-            prior = prior + (params.log_focal**2).sum() / options.focal_prior_sigma**2
-        prior = prior + ((_second_difference(cam_pos[problem.moving], 1) * rate2) ** 2).sum() / options.camera_acceleration_sigma**2
-        prior = prior + ((_second_difference(cam_rot[problem.moving], 1) * rate2) ** 2).sum() / 2.0 / options.camera_acceleration_sigma**2
-        return (data + prior) / frames
-
-    names = ["points"]
-    if free_cameras:
-        names += ["bones", "cam_rot", "cam_pos"] + ([] if options.focal_fixed else ["log_focal"])
-    begin, end = options.robust_start, options.robust_end
-    _adam(params, names, options.calibration_iterations, lambda f: loss_at(begin * (end / begin) ** f),
-          options.learning_rate, deadline)
-    with torch.no_grad():
-        cam_rot, cam_pos = cameras()
-        return (cam_rot, cam_pos, problem.focal0 * torch.exp(params.log_focal),
-                problem.bones0 * torch.exp(_rigid_log_corrections(params.bones)), start + params.points)
 
 
 #: Joints whose rotation is swung so that the named input point below them lies where the
@@ -769,7 +701,8 @@ def refine(
         cam_pos[:] = problem.cam_pos0.double().cpu().numpy()
         focal = problem.focal0.double().cpu().numpy()
         answer = replace(answer, bone_lengths=problem.bones0.double().cpu().numpy())
-        decided, why = _moving_views(_point_residuals(problem), weights, pixel_scale, requested, options)
+        decided, why = _moving_views(answer, uv, confidence, pixel_scale, cam_rot, cam_pos, focal, requested, fps, options,
+                                     deadline, device)
         moving |= decided
         notes += why
         rigs = tuple("moving" if m else "static" for m in moving)
@@ -796,25 +729,6 @@ def refine(
                     result = _solve_window(_slice_answer(answer, part), uv[:, part], confidence[:, part], pixel_scale,
                                            cam_rot[:, part], cam_pos[:, part], focal, moving, fps, options, deadline,
                                            device, view_weight, fixed=fixed, free_bones=len(windows) == 1)
-            if len(windows) == 1 and decided.any():
-                # A camera let move per frame must explain the views better than a static one (mean
-                # per-view median reprojection error) where the static fit is not within the expected
-                # noise anyway (a moving camera always fits a little better: many more unknowns), or
-                # it was the wrong call.
-                still = moving & ~decided
-                alternative = _solve_window(
-                    _slice_answer(answer, part), uv[:, part], confidence[:, part], pixel_scale, cam_rot[:, part],
-                    cam_pos[:, part], focal, still, fps, options, deadline, device, view_weight, fixed=not still.any(),
-                    calibrated=problem if not still.any() and stride == 1 and not flagged else None)
-                moving_px = _medians_px(result["squared"], confidence, pixel_scale)
-                static_px = _medians_px(alternative["squared"], confidence, pixel_scale)
-                floor = options.noise_px * float(np.mean(pixel_scale))
-                if np.nanmean(static_px) <= max(np.nanmean(moving_px), floor):
-                    notes += (f"views {', '.join(str(k) for k in np.flatnonzero(decided))}: kept static after all "
-                              f"(moving cameras fitted no better: {np.nanmean(moving_px):.1f} px vs "
-                              f"{np.nanmean(static_px):.1f} px)",)
-                    result, moving = alternative, still
-                    rigs = tuple("moving" if m else "static" for m in moving)
             _blend(out, result, window, frames, views)
             if len(windows) == 1:
                 focal, bones = result["focal"], result["bones"]
@@ -910,39 +824,65 @@ def _point_residuals(problem: _Problem) -> np.ndarray:
         return ((uv - problem.uv) ** 2).sum(-1).double().cpu().numpy()
 
 
-#: ``auto``: a view is moving when a static camera leaves, over a fifth of the clip, a residual this many
-#: times the expected noise and the other views' residual.
-AUTO_RESIDUAL_RATIO = 2.5
+#: ``auto``: frames of the probe window on which each view is calibrated both static and moving.
+PROBE_FRAMES = 120
+#: ``auto``: a view moves when cameras posed per frame fit it at least this much better than a static
+#: one (median reprojection error); a static view of a static rig gains 0-7 % from the extra freedom,
+#: a moving one 20-70 %.
+AUTO_GAIN = 1.2
+#: The same once another view of the rig moves: a moving rig's slowly moving views gain 5-10 %, and a
+#: camera held static when it turns a little biases every frame's body as it sees it.
+AUTO_GAIN_MOVING_RIG = 1.05
 
 
-def _moving_views(squared: np.ndarray, confidence: np.ndarray, pixel_scale: np.ndarray, rigs: Sequence[str],
-                  options: RefineOptions) -> tuple[np.ndarray, tuple[str, ...]]:
-    """Decide the ``auto`` views from a static calibration's ``(K, T, N)`` squared residuals: a view
-    is moving when the 80th percentile over frames of its per-frame median residual exceeds
-    :data:`AUTO_RESIDUAL_RATIO` times both the expected noise and the median of the other views'.
+def _moving_views(answer: NetworkAnswer, uv: np.ndarray, confidence: np.ndarray, pixel_scale: np.ndarray,
+                  cam_rot: np.ndarray, cam_pos: np.ndarray, focal: np.ndarray, rigs: Sequence[str], fps: float,
+                  options: RefineOptions, deadline: float | None, device: torch.device) -> tuple[np.ndarray, tuple[str, ...]]:
+    """Decide the ``auto`` views by forward selection on the middle :data:`PROBE_FRAMES` frames.
+
+    The probe window is calibrated with every auto view moving, and with the views found so far
+    moving and the rest static (from the static calibration ``cam_rot``, ``cam_pos``, ``focal``).
+    The view whose static median reprojection error most exceeds its moving one is let move, if by
+    more than :data:`AUTO_GAIN` times (:data:`AUTO_GAIN_MOVING_RIG` once a view moves) and a quarter
+    of the expected noise (below that both fit about exactly), and the static fit is repeated
+    without it: one moving view's misfit spreads over the others' in a joint fit.
 
     Returns:
         ``((K,) bool moving, one note per auto view)``.
     """
-    views = len(rigs)
-    per_frame = np.full(squared.shape[:2], np.nan)
-    for k in range(views):
-        for t in range(squared.shape[1]):
-            seen = confidence[k, t] > 0
-            if seen.any():
-                per_frame[k, t] = np.sqrt(np.median(squared[k, t][seen])) * pixel_scale[k]
-    level = np.array([np.nanpercentile(row, 80) if np.isfinite(row).any() else np.nan for row in per_frame])
-    moving = np.zeros(views, dtype=bool)
-    notes = []
-    for k, rig in enumerate(rigs):
-        if rig != "auto":
-            continue
-        others = np.nanmedian(np.delete(level, k)) if views > 1 else np.nan
-        floor = AUTO_RESIDUAL_RATIO * max(options.noise_px * pixel_scale[k], others if np.isfinite(others) else 0.0)
-        moving[k] = bool(np.isfinite(level[k]) and level[k] > floor)
-        notes.append(f"view {k}: {'moving' if moving[k] else 'static'} (a static camera fits it to {level[k]:.0f} px "
-                     f"in 80 % of the frames; the others to {others:.0f} px)")
-    return moving, tuple(notes)
+    views, frames = uv.shape[:2]
+    auto = np.array([r == "auto" for r in rigs])
+    declared = np.array([r == "moving" for r in rigs])
+    if not auto.any() or frames < 3:
+        return np.zeros(views, dtype=bool), ()
+    begin = max(0, (frames - PROBE_FRAMES) // 2)
+    part = slice(begin, begin + PROBE_FRAMES)
+
+    def medians(moving: np.ndarray) -> np.ndarray:
+        problem = _window_problem(_slice_answer(answer, part), uv[:, part], confidence[:, part], pixel_scale,
+                                  cam_rot[:, part], cam_pos[:, part], focal, moving, fps, device, np.ones(views))
+        problem = _calibrated(problem, options, deadline, recalibrate=True)
+        return _medians_px(_point_residuals(problem), confidence[:, part], pixel_scale)
+
+    moving_px = medians(declared | auto)
+    floor = 0.25 * options.noise_px * np.asarray(pixel_scale, dtype=np.float64)
+    moving = declared.copy()
+    static_px = medians(moving)
+    reported = static_px.copy()  # each view's static fit when it was decided
+    while True:
+        gain = np.where(auto & ~moving & (static_px > floor), static_px / moving_px, 0.0)
+        best = int(np.argmax(gain))
+        if gain[best] <= (AUTO_GAIN_MOVING_RIG if moving.any() else AUTO_GAIN):
+            break
+        moving[best] = True
+        reported[best] = static_px[best]
+        if (auto & ~moving).any():
+            static_px = medians(moving)
+            reported[~moving] = static_px[~moving]
+    decided = moving & auto
+    notes = tuple(f"view {k}: {'moving' if decided[k] else 'static'} (a static camera fits it to {reported[k]:.1f} px, "
+                  f"one posed per frame to {moving_px[k]:.1f} px)" for k in np.flatnonzero(auto))
+    return decided, notes
 
 
 def _network_points(answer: NetworkAnswer) -> np.ndarray:
@@ -1036,12 +976,20 @@ def _solve_window(
 ) -> dict[str, np.ndarray]:
     """Optimise one window; ``fixed``: static cameras, focal lengths and bones held (estimated before);
     ``calibrated``: the window's problem as the calibration stage left it (skips that stage)."""
-    frames = uv.shape[1]
     if calibrated is not None:
         return _fit_body(calibrated, options, deadline, moving, free_bones)
-    # Static views: one pose; the tensors keep a frame axis of 1.
-    static_all = not moving.any()
-    if static_all:
+    problem = _window_problem(answer, uv, confidence, pixel_scale, cam_rot, cam_pos, focal, moving, fps, device, view_weight)
+    problem = _calibrated(problem, options, deadline, free_cameras=not fixed, recalibrate=True)
+    return _fit_body(problem, options, deadline, moving, free_bones)
+
+
+def _window_problem(answer: NetworkAnswer, uv: np.ndarray, confidence: np.ndarray, pixel_scale: np.ndarray,
+                    cam_rot: np.ndarray, cam_pos: np.ndarray, focal: np.ndarray, moving: np.ndarray, fps: float,
+                    device: torch.device, view_weight: np.ndarray) -> _Problem:
+    """One window's problem through ``(K, T, ...)`` cameras (one pose per static view; a frame axis
+    of 1 when no view moves), the world root where the views' network roots put it on average."""
+    frames = uv.shape[1]
+    if not moving.any():
         cam_rot0, cam_pos0 = cam_rot[:, :1], cam_pos[:, :1]
     else:
         cam_rot0, cam_pos0 = cam_rot.copy(), cam_pos.copy()
@@ -1049,9 +997,7 @@ def _solve_window(
     root_rot0, root_pos0 = _initial_world(answer, np.broadcast_to(cam_rot0, (len(moving), frames, 3, 3)),
                                           np.broadcast_to(cam_pos0, (len(moving), frames, 3)),
                                           weights.mean(-1) * answer.reliable)
-    problem = _problem(uv, weights, pixel_scale, answer, root_rot0, root_pos0, cam_rot0, cam_pos0, focal, moving, fps, device)
-    problem = _calibrated(problem, options, deadline, free_cameras=not fixed)
-    return _fit_body(problem, options, deadline, moving, free_bones)
+    return _problem(uv, weights, pixel_scale, answer, root_rot0, root_pos0, cam_rot0, cam_pos0, focal, moving, fps, device)
 
 
 def _fit_body(problem: _Problem, options: RefineOptions, deadline: float | None, moving: np.ndarray,

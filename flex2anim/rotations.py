@@ -283,6 +283,38 @@ def rotvec_to_matrix(rotvec: torch.Tensor) -> torch.Tensor:
     return eye + a * skew + b * (skew @ skew)
 
 
+@_numpy_compatible
+def small_matrix_to_rotvec(matrix: torch.Tensor) -> torch.Tensor:
+    """``(..., 3, 3)`` rotation matrices to ``(..., 3)`` axis-angle vectors, radians (torch,
+    differentiable; for rotations well below pi, such as one frame's change of a camera)."""
+    import torch
+
+    _check_last(matrix, (3, 3), "matrix")
+    # R - R^T = 2 sin(angle) [axis]_x
+    skew = torch.stack([matrix[..., 2, 1] - matrix[..., 1, 2], matrix[..., 0, 2] - matrix[..., 2, 0],
+                        matrix[..., 1, 0] - matrix[..., 0, 1]], dim=-1)
+    sin = skew.norm(dim=-1, keepdim=True) / 2.0
+    cos = (torch.diagonal(matrix, dim1=-2, dim2=-1).sum(-1, keepdim=True) - 1.0) / 2.0
+    angle = torch.atan2(sin, cos)
+    # angle / sin(angle), with its series near 0.
+    ratio = torch.where(sin < 1e-6, 1.0 + angle * angle / 6.0, angle / sin.clamp_min(1e-12))
+    return skew * ratio / 2.0
+
+
+def rotvec_to_inverse_right_jacobian(rotvec: np.ndarray) -> np.ndarray:
+    """``(..., 3, 3)`` inverse right Jacobians of SO(3) at ``(..., 3)`` axis-angle vectors (numpy):
+    ``log(exp([w]_x) exp([e]_x)) = w + J_r^-1(w) e`` to first order in ``e``."""
+    angle2 = (rotvec * rotvec).sum(-1)[..., None, None]
+    small = angle2 < 1e-6
+    angle = np.sqrt(np.where(small, 1.0, angle2))
+    coefficient = np.where(small, 1.0 / 12.0 + angle2 / 720.0,
+                           1.0 / angle**2 - (1.0 + np.cos(angle)) / (2.0 * angle * np.sin(angle)))
+    x, y, z = np.moveaxis(rotvec, -1, 0)
+    zero = np.zeros_like(x)
+    skew = np.stack([zero, -z, y, z, zero, -x, -y, x, zero], axis=-1).reshape(rotvec.shape + (3,))
+    return np.eye(3) + 0.5 * skew + coefficient * (skew @ skew)
+
+
 def rotation_angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``(...)`` geodesic angle in degrees between rotation matrices ``a`` and ``b`` ``(..., 3, 3)`` (numpy)."""
     rel = np.swapaxes(a, -1, -2) @ b

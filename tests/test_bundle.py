@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from flex2anim.bundle import BundleProblem, BundleSettings, _normal_equations, adjust, cost, smooth_points
+from flex2anim.bundle import (
+    BundleProblem, BundleSettings, _normal_equations, adjust, cost, gradient, parameter_layout, smooth_points,
+)
 from flex2anim.camera import look_at, project, world_to_camera
 from flex2anim.rotations import rotvec_to_matrix
 
@@ -30,57 +32,78 @@ def _person(rng: np.random.Generator) -> torch.Tensor:
     return torch.as_tensor(np.einsum("tij,nj->tni", turn, template) + walk[:, None])
 
 
-def _problem(seed: int = 0, noise: float = 0.0) -> tuple[BundleProblem, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """A perturbed start and the truth: ``(problem, points, rotations, focal)``."""
+def _problem(seed: int = 0, noise: float = 0.0, moving: tuple[int, ...] = ()
+             ) -> tuple[BundleProblem, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """A perturbed start and the truth: ``(problem, points, rotations (K, T, 3, 3), focal)``; the
+    views in ``moving`` orbit the person (40 degrees a second, steadily) and rise."""
     rng = np.random.default_rng(seed)
     points = _person(rng)
-    angles = np.array([0.3, 1.9, 3.5, 4.9])
-    centres = np.stack([3.5 * np.sin(angles), 0.4 + rng.normal(0, 0.3, VIEWS), 3.5 * np.cos(angles)], -1)
-    rotations = torch.as_tensor(look_at(centres, np.zeros((VIEWS, 3))))
+    angles = np.array([0.3, 1.9, 3.5, 4.9])[:, None] + np.zeros(FRAMES)
+    heights = 0.4 + rng.normal(0, 0.3, VIEWS)[:, None] + np.zeros(FRAMES)
+    for k in moving:
+        angles[k] += np.radians(40.0) * np.arange(FRAMES) / 30.0
+        heights[k] += 0.3 * np.linspace(0, 1, FRAMES)
+    centres = np.stack([3.5 * np.sin(angles), heights, 3.5 * np.cos(angles)], -1)
+    rotations = torch.as_tensor(look_at(centres.reshape(-1, 3), np.zeros((VIEWS * FRAMES, 3)))).reshape(VIEWS, FRAMES, 3, 3)
     focal = torch.tensor([0.7, 1.0, 1.2, 0.9], dtype=torch.float64)
-    uv = project(world_to_camera(points[None], rotations[:, None], torch.as_tensor(centres)[:, None]), focal[:, None])
+    uv = project(world_to_camera(points[None], rotations, torch.as_tensor(centres)), focal[:, None])
     uv = uv + noise * torch.as_tensor(rng.normal(size=uv.shape))
     lengths = torch.stack([(points[:, PAIRS[PAIRS[:, 2] == b, 0]] - points[:, PAIRS[PAIRS[:, 2] == b, 1]]).norm(dim=-1).mean()
                            for b in range(4)])
     start_points = points + 0.03 * torch.as_tensor(rng.normal(size=points.shape))
+    # Every camera starts where it was at the start of the clip, a little off.
+    start_rot = rotations[:, :1] @ rotvec_to_matrix(torch.as_tensor(rng.normal(0, 0.05, (VIEWS, 1, 3))))
+    start_pos = torch.as_tensor(centres[:, :1] + rng.normal(0, 0.1, (VIEWS, 1, 3)))
     problem = BundleProblem(
         uv=uv, weight=torch.ones(uv.shape[:-1], dtype=torch.float64), points=start_points, prior_points=start_points,
-        cam_rot=rotations @ rotvec_to_matrix(torch.as_tensor(rng.normal(0, 0.05, (VIEWS, 3)))),
-        cam_pos=torch.as_tensor(centres + rng.normal(0, 0.1, (VIEWS, 3))), focal=torch.full((VIEWS,), 1.0, dtype=torch.float64),
-        lengths=lengths * 1.05, prior_lengths=lengths * 1.05, prior_focal=torch.full((VIEWS,), 1.0, dtype=torch.float64), pairs=PAIRS,
+        cam_rot=start_rot.expand(VIEWS, FRAMES, 3, 3), cam_pos=start_pos.expand(VIEWS, FRAMES, 3),
+        focal=torch.full((VIEWS,), 1.0, dtype=torch.float64), lengths=lengths * 1.05, prior_lengths=lengths * 1.05,
+        prior_focal=torch.full((VIEWS,), 1.0, dtype=torch.float64), pairs=PAIRS,
+        moving=torch.tensor([k in moving for k in range(VIEWS)]), rate=30.0,
     )
     return problem, points, rotations, focal
 
 
 def _relative_angles_deg(rot: torch.Tensor, truth: torch.Tensor) -> np.ndarray:
-    relative = (rot[0].T @ rot) @ (truth[0].T @ truth).transpose(-1, -2)
+    """``(K, T)`` angles between each camera's rotation relative to view 0 and the truth's, degrees."""
+    relative = (rot[:1].transpose(-1, -2) @ rot) @ (truth[:1].transpose(-1, -2) @ truth).transpose(-1, -2)
     cos = (torch.diagonal(relative, dim1=-2, dim2=-1).sum(-1) - 1) / 2
     return np.degrees(np.arccos(np.clip(cos.numpy(), -1, 1)))
 
 
-def test_normal_equations_gradient_matches_autograd() -> None:
-    problem, *_ = _problem(1, noise=0.004)
-    problem = replace(problem, lengths=problem.prior_lengths)
+@pytest.mark.parametrize("moving", [(), (1, 3)])
+def test_normal_equations_gradient_matches_autograd(moving: tuple[int, ...]) -> None:
+    problem, *_ = _problem(1, noise=0.004, moving=moving)
+    # Moving views start off their smooth path (the acceleration terms count).
+    wobble = torch.as_tensor(np.random.default_rng(9).normal(0, 0.02, (VIEWS, FRAMES, 3)))
+    still = ~problem.moving[:, None, None]
+    problem = replace(problem, lengths=problem.prior_lengths, cam_rot=problem.cam_rot @ rotvec_to_matrix(wobble.where(~still, 0.0)),
+                      cam_pos=problem.cam_pos + wobble.where(~still, 0.0))
     points = problem.points.clone().requires_grad_(True)
-    cams = torch.zeros(VIEWS, 7, dtype=torch.float64, requires_grad=True)
+    poses = torch.zeros(VIEWS, FRAMES, 6, dtype=torch.float64, requires_grad=True)
+    log_focal = torch.zeros(VIEWS, dtype=torch.float64, requires_grad=True)
     bones = torch.zeros(4, dtype=torch.float64, requires_grad=True)
-    moved = replace(problem, points=points, cam_rot=problem.cam_rot @ rotvec_to_matrix(cams[:, :3]),
-                    cam_pos=problem.cam_pos + cams[:, 3:6], focal=problem.focal * torch.exp(cams[:, 6]),
+    moved = replace(problem, points=points, cam_rot=problem.cam_rot @ rotvec_to_matrix(poses[..., :3]),
+                    cam_pos=problem.cam_pos + poses[..., 3:], focal=problem.focal * torch.exp(log_focal),
                     lengths=problem.lengths * torch.exp(bones))
     cost(moved, SETTINGS, 0.03).backward()
-    _, _, _, gp, gg = _normal_equations(problem, SETTINGS, 0.03)
+    system = _normal_equations(problem, SETTINGS, 0.03)
+    gp, g = gradient(system)
+    layout, size = parameter_layout(problem.moving.numpy(), FRAMES, 4)
+    # The autograd gradient in the solver's unknowns: a static view's frames share theirs.
+    expected = np.zeros(size)
+    cams = torch.cat([poses.grad, log_focal.grad[:, None, None].expand(VIEWS, FRAMES, 1) / FRAMES], -1)  # (K, T, 7)
+    np.add.at(expected, layout[:, : VIEWS * 7].reshape(FRAMES, VIEWS, 7).transpose(1, 0, 2), cams.numpy())
+    np.add.at(expected, layout[0, VIEWS * 7:], bones.grad.numpy())
     # cost is a sum of squares r^2, the normal equations carry J^T r: half its gradient.
     np.testing.assert_allclose(gp.numpy(), points.grad.reshape(FRAMES, -1).numpy() / 2, rtol=1e-6, atol=1e-6 * gp.abs().max().item())
-    np.testing.assert_allclose(gg[: VIEWS * 7].numpy(), cams.grad.reshape(-1).numpy() / 2, rtol=1e-6,
-                               atol=1e-6 * gg.abs().max().item())
-    np.testing.assert_allclose(gg[VIEWS * 7:].numpy(), bones.grad.numpy() / 2, rtol=1e-6, atol=1e-6 * gg.abs().max().item())
+    np.testing.assert_allclose(g, expected / 2, rtol=1e-6, atol=1e-6 * np.abs(g).max())
 
 
 def test_exact_2d_recovers_cameras_and_focal_lengths() -> None:
     problem, truth_points, truth_rot, truth_focal = _problem(2)
     solved = adjust(problem, SETTINGS)
-    residual = project(world_to_camera(solved.points[None], solved.cam_rot[:, None], solved.cam_pos[:, None]),
-                       solved.focal[:, None]) - problem.uv
+    residual = project(world_to_camera(solved.points[None], solved.cam_rot, solved.cam_pos), solved.focal[:, None]) - problem.uv
     assert float(residual.norm(dim=-1).max()) < 2e-4  # ~0.4 px at 1920
     assert _relative_angles_deg(solved.cam_rot, truth_rot).max() < 0.1
     np.testing.assert_allclose(solved.focal.numpy(), truth_focal.numpy(), rtol=5e-3)
@@ -90,6 +113,21 @@ def test_exact_2d_recovers_cameras_and_focal_lengths() -> None:
     truth = torch.stack([(truth_points[:, PAIRS[PAIRS[:, 2] == b, 0]] - truth_points[:, PAIRS[PAIRS[:, 2] == b, 1]]).norm(dim=-1).mean()
                          for b in range(4)])
     np.testing.assert_allclose(ratio.numpy(), (truth / truth[0]).numpy(), rtol=2e-3)
+
+
+def test_moving_cameras_are_followed_frame_by_frame() -> None:
+    problem, _, truth_rot, truth_focal = _problem(6, moving=(1, 3))
+    settings = replace(SETTINGS, camera_acceleration_sigma=30.0)  # an orbit accelerates its centre by 1.7 m/s^2
+    static_fit = adjust(replace(problem, moving=torch.zeros(VIEWS, dtype=torch.bool)), settings)
+    solved = adjust(problem, settings)
+    residual = project(world_to_camera(solved.points[None], solved.cam_rot, solved.cam_pos), solved.focal[:, None]) - problem.uv
+    assert float(residual.norm(dim=-1).max()) < 5e-4  # ~1 px at 1920
+    # The moving views turn 40 degrees; each frame's camera is found to a fraction of a degree.
+    assert _relative_angles_deg(solved.cam_rot, truth_rot).max() < 0.5
+    assert _relative_angles_deg(static_fit.cam_rot, truth_rot).max() > 5.0
+    np.testing.assert_allclose(solved.focal.numpy(), truth_focal.numpy(), rtol=2e-2)
+    # The static views keep one pose.
+    assert torch.equal(solved.cam_rot[0], solved.cam_rot[0, :1].expand(FRAMES, 3, 3))
 
 
 def test_held_parameters_do_not_move() -> None:

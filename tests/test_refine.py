@@ -23,11 +23,15 @@ from _standin_flex import StandInFlex
 FRAMES = 24
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "pose2sim_balancing.json"
 #: Small budgets keep the tests fast; the benchmarks use the defaults.
-FAST = dict(iterations=200, calibration_iterations=600)
+FAST = dict(iterations=200)
 
 
-def _truth(seed: int, views: int = 3) -> tuple[dict, NetworkAnswer, np.ndarray]:
+def _truth(seed: int, views: int = 3, orbit: dict[int, float] | None = None) -> tuple[dict, NetworkAnswer, np.ndarray]:
+    """A synthetic sample, its exact network answer and focal lengths; the views in ``orbit`` circle
+    the subject by that many degrees over the clip (the others stand still)."""
     sample = synthetic_sample(np.random.default_rng(seed), views, FRAMES)
+    if orbit:
+        sample = _orbiting(sample, orbit)
     size = sample["image_size"].astype(np.float64)
     answer = NetworkAnswer(
         local_rotations=sample["local_rotations"], bone_lengths=sample["bone_lengths"],
@@ -36,6 +40,25 @@ def _truth(seed: int, views: int = 3) -> tuple[dict, NetworkAnswer, np.ndarray]:
     )
     focal = sample["focal_px"][:, 0] / size.max(-1)
     return sample, answer, focal
+
+
+def _orbiting(sample: dict, orbit: dict[int, float]) -> dict:
+    """The sample re-filmed with each view ``k`` of ``orbit`` turned about the vertical through the
+    subject's mean root by ``orbit[k]`` degrees over the clip, steadily (exact 2D)."""
+    sample = dict(sample)
+    world = sample["points_world"]
+    rotations, centres = sample["camera_rotations"].copy(), sample["camera_centres"].copy()
+    middle = world[:, 0].mean(0)
+    for k, degrees in orbit.items():
+        turn = Rotation.from_rotvec(np.outer(np.linspace(0.0, np.radians(degrees), FRAMES), [0.0, 1.0, 0.0])).as_matrix()
+        rotations[k] = turn @ rotations[k]
+        centres[k] = np.einsum("tij,tj->ti", turn, centres[k] - middle) + middle
+    camera = np.einsum("ktji,ktnj->ktni", rotations, world[None] - centres[:, :, None])  # R^T (X - C)
+    pixels = sample["focal_px"][..., None, None] * camera[..., :2] / camera[..., 2:] + sample["principal_px"][:, None, None]
+    sample["keypoints_px"] = np.concatenate([pixels[:, :, list(INPUT_INDICES)], np.ones(pixels.shape[:2] + (len(INPUT_INDICES), 1))], -1)
+    sample.update(camera_rotations=rotations, camera_centres=centres, root_camera=camera[:, :, 0],
+                  points_camera=camera - camera[:, :, :1])
+    return sample
 
 
 def _perturbed(answer: NetworkAnswer, rng: np.random.Generator, degrees: float) -> NetworkAnswer:
@@ -141,20 +164,21 @@ def test_a_fit_facing_away_from_the_networks_reading_is_rejected() -> None:
     assert kept.refined
 
 
-def test_a_view_wrongly_called_moving_is_kept_static(monkeypatch) -> None:
-    """Where the automatic rig decision lets a view of a static rig move, the moving fit (many more
-    unknowns) must explain its view better than a static camera, or the view stays static."""
-    import flex2anim.refine as refine_module
-
-    sample, truth, focal = _truth(8)
+def test_a_moving_view_is_found_and_followed() -> None:
+    """``auto``: of a rig whose view 2 circles the subject by 25 degrees while the others stand still,
+    view 2 alone comes out moving, its camera followed frame by frame."""
+    sample, truth, focal = _truth(8, orbit={2: 25.0})
     size = sample["image_size"].astype(np.float64)
     keypoints = image_unit_keypoints(sample["keypoints_px"], size[:, 0], size[:, 1])
-    monkeypatch.setattr(refine_module, "_moving_views",
-                        lambda *args: (np.array([False, False, True]), ("view 2: moving (forced by the test)",)))
     result = refine(_perturbed(truth, np.random.default_rng(9), 4.0), keypoints, size.max(-1), 30.0, focal, 0,
                     RefineOptions(focal_fixed=True, **FAST))
-    assert result.rig == ("static",) * 3
-    assert any("views 2: kept static after all" in note for note in result.notes)
+    assert result.refined and result.rig == ("static", "static", "moving")
+    assert any(note.startswith("view 2: moving") for note in result.notes)
+    world_from_cam = sample["camera_rotations"]
+    errors = [_angle(world_from_cam[0, t].T @ world_from_cam[2, t], result.camera_rotations[0, t].T @ result.camera_rotations[2, t])
+              for t in range(FRAMES)]
+    assert max(errors) < 1.0  # degrees, in every frame (the view turns 25)
+    assert np.all(result.reprojection_px < 3.0)
 
 
 def test_one_view_is_not_refined_and_no_refine_is_the_raw_pipeline() -> None:

@@ -184,7 +184,6 @@ def refine_options_from_cli(rig: str, iterations: int | None, seconds: float | N
     settings: dict = {"rig": rigs[0] if len(rigs) == 1 else rigs, "focal_fixed": focal_given, "time_budget": seconds}
     if iterations is not None:
         settings["iterations"] = iterations
-        settings["calibration_iterations"] = 3 * iterations
     return RefineOptions(**settings)
 
 
