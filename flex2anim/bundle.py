@@ -32,7 +32,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
-from scipy import sparse
+from scipy import linalg, sparse
 from scipy.sparse import linalg as sparse_linalg
 
 from flex2anim.camera import MIN_DEPTH, project, world_to_camera
@@ -229,6 +229,7 @@ class _System:
         hll: ``(T, L, L)`` those parameters' own per-frame terms (reprojection, rigid bones); gl: ``(T, L)``.
         prior: ``(U, U)`` sparse priors and smoothness over the ``U`` unknowns; gprior: ``(U,)``.
         layout: ``(T, L)`` :func:`parameter_layout`.
+        moving_unknowns: how many of the unknowns, the last ones, are the moving views' poses.
     """
 
     hpp: torch.Tensor
@@ -239,6 +240,7 @@ class _System:
     prior: sparse.csr_matrix
     gprior: np.ndarray
     layout: np.ndarray
+    moving_unknowns: int
 
 
 def _angular_velocity_jacobian(rotations: np.ndarray) -> sparse.csr_matrix:
@@ -306,6 +308,7 @@ def _normal_equations(problem: BundleProblem, settings: BundleSettings, robust: 
     views, frames, points = problem.weight.shape
     bones = problem.lengths.shape[0]
     dtype, device = problem.points.dtype, problem.points.device
+    free = settings.free_cameras  # else only the points' terms are needed
     in_cam, uv, residual = _reprojection(problem)
     # IRLS weight of Geman-McClure: rho'(e^2) = s^4 / (e^2 + s^2)^2; points behind a camera carry none.
     squared = (residual**2).sum(-1)
@@ -322,19 +325,20 @@ def _normal_equations(problem: BundleProblem, settings: BundleSettings, robust: 
     d_proj = d_proj * (f / depth[..., None, None])  # (K, T, N, 2, 3)
     rot_t = problem.cam_rot.transpose(-1, -2)[:, :, None]
     j_point = d_proj @ rot_t  # (K, T, N, 2, 3)
-    j_rot = d_proj @ cross_matrix(in_cam)  # R exp([d]) -> X_cam moves by [X_cam]_x d
-    j_cam = torch.cat([j_rot, -j_point, uv[..., None]], dim=-1)  # (K, T, N, 2, 7)
     wj_point = weight[..., None, None] * j_point
-    wj_cam = weight[..., None, None] * j_cam
     # Points block: per point the sum over views, placed on the diagonal of the frame's block.
     diag = (wj_point.transpose(-1, -2) @ j_point).sum(0)  # (T, N, 3, 3)
     eye_n = torch.eye(points, dtype=dtype, device=device)
     hpp = torch.einsum("ab,taij->taibj", eye_n, diag)  # (T, N, 3, N, 3)
     gp = (wj_point.transpose(-1, -2) @ residual[..., None])[..., 0].sum(0)  # (T, N, 3)
     # Points-cameras block and the cameras' own, per frame.
-    hpc = torch.einsum("ktnai,ktnaj->tnikj", wj_point, j_cam)  # (T, N, 3, K, 7)
-    hcc = torch.einsum("ktnai,ktnaj->tkij", wj_cam, j_cam)  # (T, K, 7, 7)
-    gc = torch.einsum("ktnai,ktna->tki", wj_cam, residual)  # (T, K, 7)
+    if free:
+        j_rot = d_proj @ cross_matrix(in_cam)  # R exp([d]) -> X_cam moves by [X_cam]_x d
+        j_cam = torch.cat([j_rot, -j_point, uv[..., None]], dim=-1)  # (K, T, N, 2, 7)
+        wj_cam = weight[..., None, None] * j_cam
+        hpc = torch.einsum("ktnai,ktnaj->tnikj", wj_point, j_cam)  # (T, N, 3, K, 7)
+        hcc = torch.einsum("ktnai,ktnaj->tkij", wj_cam, j_cam)  # (T, K, 7, 7)
+        gc = torch.einsum("ktnai,ktna->tki", wj_cam, residual)  # (T, K, 7)
     # Rigid bones: e = (|p_c - p_p| - L_b) / sigma.
     span, distance, length = _rigid(problem)
     child, parent, bone = problem.pairs.unbind(-1)
@@ -353,6 +357,10 @@ def _normal_equations(problem: BundleProblem, settings: BundleSettings, robust: 
     hpp = hpp.reshape(frames, 3 * points, 3 * points)
     hpp = hpp + torch.eye(3 * points, dtype=dtype, device=device) / settings.point_sigma**2
     gp = gp.reshape(frames, 3 * points) + (problem.points - problem.prior_points).reshape(frames, -1) / settings.point_sigma**2
+    if not free:
+        none = torch.zeros(frames, 0, dtype=dtype, device=device)
+        return _System(hpp, gp, none[:, None].expand(frames, 3 * points, 0), none[..., None], none, sparse.csr_matrix((0, 0)),
+                       np.zeros(0), np.zeros((frames, 0), dtype=np.int64), 0)
     cams = views * CAMERA_PARAMETERS
     hll = torch.zeros(frames, cams + bones, cams + bones, dtype=dtype, device=device)
     for k in range(views):
@@ -363,7 +371,8 @@ def _normal_equations(problem: BundleProblem, settings: BundleSettings, robust: 
     hpl = torch.cat([hpc.reshape(frames, 3 * points, cams), hpb.reshape(frames, 3 * points, bones)], dim=-1)
     layout, size = parameter_layout(problem.moving.cpu().numpy().astype(bool), frames, bones)
     prior, gprior = _prior_terms(problem, settings, layout, size)
-    return _System(hpp, gp, hpl, hll, gl, prior, gprior, layout)
+    moving_unknowns = frames * (CAMERA_PARAMETERS - 1) * int(problem.moving.sum())
+    return _System(hpp, gp, hpl, hll, gl, prior, gprior, layout, moving_unknowns)
 
 
 def gradient(system: _System) -> tuple[torch.Tensor, np.ndarray]:
@@ -397,6 +406,30 @@ def _scatter(blocks: np.ndarray, layout: np.ndarray, size: int, static: bool) ->
     return sparse.coo_matrix((blocks.reshape(-1), (rows, cols)), shape=(size, size)).tocsr()
 
 
+def _solve_bordered(matrix: sparse.csr_matrix, rhs: np.ndarray, free: np.ndarray, border: int) -> np.ndarray:
+    """Solve the free unknowns of a symmetric positive definite ``(U, U)`` system whose unknowns from
+    ``border`` on (the moving views' poses, all free) form a band, coupled to a dense border before
+    them: banded Cholesky of the band, then the border's Schur complement.
+
+    Returns:
+        ``(len(free),)`` the solution over ``free`` (ascending indices).
+    """
+    matrix = sparse.csr_matrix(matrix)
+    edge = free[free < border]
+    band = matrix[border:, border:].tocoo()
+    upper = band.col >= band.row
+    width = int((band.col - band.row)[upper].max(initial=0))
+    banded = np.zeros((width + 1, band.shape[0]))
+    banded[width + band.row[upper] - band.col[upper], band.col[upper]] = band.data[upper]
+    factor = linalg.cholesky_banded(banded)
+    coupling = matrix[border:][:, edge].toarray()  # (M, E)
+    solved = linalg.cho_solve_banded((factor, False), np.concatenate([rhs[border:, None], coupling], axis=1))
+    inner_rhs, inner_coupling = solved[:, 0], solved[:, 1:]
+    schur = matrix[edge][:, edge].toarray() - coupling.T @ inner_coupling
+    outer = np.linalg.solve(schur, rhs[edge] - coupling.T @ inner_rhs)
+    return np.concatenate([outer, inner_rhs - inner_coupling @ outer])
+
+
 def _step(problem: BundleProblem, settings: BundleSettings, system: _System, damping: float) -> BundleProblem:
     """The problem moved by one damped Gauss-Newton step (Schur complement on the points)."""
     frames, width = system.layout.shape
@@ -407,28 +440,27 @@ def _step(problem: BundleProblem, settings: BundleSettings, system: _System, dam
     chol = torch.linalg.cholesky(hpp)
     y = torch.cholesky_solve(system.gp[..., None], chol)[..., 0]  # Hpp^-1 gp
     frozen = _frozen(problem, settings, system.layout, size)
-    delta = np.zeros(size)
     if frozen.all():
-        delta_points = -y
+        return replace(problem, points=problem.points - y.reshape(frames, -1, 3))
+    delta = np.zeros(size)
+    z = torch.cholesky_solve(system.hpl, chol)  # Hpp^-1 Hpl
+    reduced = system.hll - system.hpl.transpose(-1, -2) @ z
+    # Levenberg-Marquardt damping of the unknowns' own curvature (before the points' elimination).
+    diagonal = system.prior.diagonal()
+    np.add.at(diagonal, system.layout.reshape(-1),
+              torch.diagonal(system.hll, dim1=-2, dim2=-1).cpu().numpy().reshape(-1))
+    damped = system.prior + sparse.diags(damping * (diagonal + 1e-9))
+    schur = _scatter(reduced.cpu().numpy(), system.layout, size, static)
+    schur = schur + (damped.toarray() if static else damped)
+    rhs = gradient(system)[1]
+    np.add.at(rhs, system.layout.reshape(-1), -(system.hpl.transpose(-1, -2) @ y[..., None])[..., 0].cpu().numpy().reshape(-1))
+    free = np.flatnonzero(~frozen)
+    if static:
+        delta[free] = -np.linalg.solve(schur[np.ix_(free, free)], rhs[free])
     else:
-        z = torch.cholesky_solve(system.hpl, chol)  # Hpp^-1 Hpl
-        reduced = system.hll - system.hpl.transpose(-1, -2) @ z
-        # Levenberg-Marquardt damping of the unknowns' own curvature (before the points' elimination).
-        diagonal = system.prior.diagonal()
-        np.add.at(diagonal, system.layout.reshape(-1),
-                  torch.diagonal(system.hll, dim1=-2, dim2=-1).cpu().numpy().reshape(-1))
-        damped = system.prior + sparse.diags(damping * (diagonal + 1e-9))
-        schur = _scatter(reduced.cpu().numpy(), system.layout, size, static)
-        schur = schur + (damped.toarray() if static else damped)
-        rhs = gradient(system)[1]
-        np.add.at(rhs, system.layout.reshape(-1), -(system.hpl.transpose(-1, -2) @ y[..., None])[..., 0].cpu().numpy().reshape(-1))
-        free = np.flatnonzero(~frozen)
-        if static:
-            delta[free] = -np.linalg.solve(schur[np.ix_(free, free)], rhs[free])
-        else:
-            delta[free] = -sparse_linalg.spsolve(sparse.csc_matrix(schur)[free][:, free], rhs[free])
-        delta_points = -y - (z @ torch.as_tensor(delta[system.layout], dtype=y.dtype, device=y.device)[..., None])[..., 0]
+        delta[free] = -_solve_bordered(schur, rhs, free, size - system.moving_unknowns)
     local = torch.as_tensor(delta[system.layout], dtype=y.dtype, device=y.device)  # (T, L)
+    delta_points = -y - (z @ local[..., None])[..., 0]
     cams = local[:, : views * CAMERA_PARAMETERS].reshape(frames, views, CAMERA_PARAMETERS).transpose(0, 1)  # (K, T, 7)
     bone_step = local[0, views * CAMERA_PARAMETERS:]
     return replace(
@@ -456,7 +488,11 @@ def adjust(problem: BundleProblem, settings: BundleSettings, deadline: float | N
                 return problem
             system = _normal_equations(problem, settings, robust)
             for _attempt in range(8):
-                candidate = _step(problem, settings, system, damping)
+                try:
+                    candidate = _step(problem, settings, system, damping)
+                except (np.linalg.LinAlgError, torch.linalg.LinAlgError):  # not positive definite: damp more
+                    damping *= 4.0
+                    continue
                 value = cost(candidate, settings, robust)
                 if bool(torch.isfinite(value)) and value < current:
                     problem, current = candidate, value

@@ -24,6 +24,8 @@ from scipy.spatial.transform import Rotation
 from flex2anim.triangulation import triangulate
 
 _SAMPLE = 8
+#: Correspondences on which RANSAC scores its hypotheses (a random subset of larger sets).
+_SCORED = 1000
 
 
 @dataclass(frozen=True)
@@ -110,10 +112,12 @@ def ransac_essential(
     n = x0.shape[0]
     if n < _SAMPLE:
         raise ValueError(f"an essential matrix needs at least {_SAMPLE} correspondences, got {n}")
-    samples = np.argsort(rng.random((iterations, n)), axis=1)[:, :_SAMPLE]
+    samples = np.argpartition(rng.random((iterations, n)), _SAMPLE, axis=1)[:, :_SAMPLE]
     hypotheses = eight_point(x0[samples], xk[samples])
-    inliers = sampson_distance(hypotheses, x0[None], xk[None]) < threshold
-    best = inliers[np.argmax(inliers.sum(1))]
+    # The hypotheses are scored on at most _SCORED correspondences; the best one's inliers on all.
+    scored = rng.choice(n, _SCORED, replace=False) if n > _SCORED else np.arange(n)
+    votes = (sampson_distance(hypotheses, x0[None, scored], xk[None, scored]) < threshold).sum(1)
+    best = sampson_distance(hypotheses[np.argmax(votes)], x0, xk) < threshold
     if best.sum() < _SAMPLE:
         best = np.ones(n, dtype=bool)
     essential = eight_point(x0[best], xk[best])
