@@ -17,10 +17,11 @@ bundle adjustment in which the person is the calibration object:
   rotations and the bone lengths near the network's; the focal lengths near their prior; joint and
   camera accelerations small; feet with a high contact probability not sliding (static rigs only).
 * **Stages**: the cameras are calibrated first with the body relaxed to free joints held together by
-  rigid bones (static rigs: Levenberg-Marquardt, :mod:`flex2anim.bundle`; a moving view: Adam), from
+  rigid bones (Levenberg-Marquardt, :mod:`flex2anim.bundle`; a moving view has a pose per frame), from
   two starts — the network's relative cameras, and the essential matrices of the 2D alone
   (:mod:`flex2anim.epipolar`) — keeping the one that explains the 2D better; the joints are smoothed
-  in time; then the body (rotations, bones, root) is fitted through the calibrated cameras by Adam.
+  in time; ``auto`` views are let move where per-frame cameras explain them clearly better on a probe
+  window; then the body (rotations, bones, root) is fitted through the calibrated cameras by Adam.
 * **Robustness**: the robust scale is annealed from large to small (graduated non-convexity); a view
   whose residual stays far above the others' is flagged and down-weighted; the result is kept only if
   it explains the 2D better than the network's own answer and its body faces each camera roughly as
