@@ -243,17 +243,45 @@ class _System:
     moving_unknowns: int
 
 
-def _angular_velocity_jacobian(rotations: np.ndarray) -> sparse.csr_matrix:
-    """``(3 (T - 1), 3 T)``: d log(R_t^T R_{t+1}) / d(d_t, d_{t+1}) for ``R_t <- R_t exp([d_t]_x)``,
-    ``(T, 3, 3)`` rotations: ``J_r^-1(w_t)`` for ``d_{t+1}``, ``-J_r^-1(w_t) Q_t^T`` for ``d_t``,
-    ``Q_t = R_t^T R_{t+1}``."""
-    frames = len(rotations)
+def _acceleration_blocks(rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A moving camera's rotation acceleration ``a_t = w_{t+1} - w_t``, ``w_t = log(R_t^T R_{t+1})``
+    (radians per frame^2), and its Jacobian blocks for ``R_t <- R_t exp([d_t]_x)``.
+
+    ``dw_t/dd_t = -J_r^-1(w_t) Q_t^T`` and ``dw_t/dd_{t+1} = J_r^-1(w_t)`` with ``Q_t = R_t^T R_{t+1}``.
+
+    Args:
+        rotations: ``(T, 3, 3)``.
+
+    Returns:
+        ``((T - 2, 3) a, (T - 2, 3, 3, 3) blocks)``: ``blocks[t, i] = da_t / dd_{t+i}``.
+    """
     relative = np.swapaxes(rotations[:-1], -1, -2) @ rotations[1:]
-    inverse = rotvec_to_inverse_right_jacobian(small_matrix_to_rotvec(relative))
-    blocks = np.concatenate([-inverse @ np.swapaxes(relative, -1, -2), inverse], axis=-1)  # (T - 1, 3, 6)
-    rows = np.broadcast_to(3 * np.arange(frames - 1)[:, None, None] + np.arange(3)[:, None], blocks.shape)
-    cols = np.broadcast_to(3 * np.arange(frames - 1)[:, None, None] + np.arange(6), blocks.shape)
-    return sparse.csr_matrix((blocks.reshape(-1), (rows.reshape(-1), cols.reshape(-1))), shape=(3 * (frames - 1), 3 * frames))
+    velocity = small_matrix_to_rotvec(relative)
+    inverse = rotvec_to_inverse_right_jacobian(velocity)
+    before, after = -inverse @ np.swapaxes(relative, -1, -2), inverse  # dw_t/dd_t, dw_t/dd_{t+1}
+    blocks = np.stack([-before[:-1], before[1:] - after[:-1], after[1:]], axis=1)
+    return velocity[1:] - velocity[:-1], blocks
+
+
+def _band_terms(residual: np.ndarray, blocks: np.ndarray, index: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Gauss-Newton terms of residuals over three consecutive frames.
+
+    Args:
+        residual: ``(T - 2, D)``; blocks: ``(T - 2, 3, D, P)``, ``d residual_t / d x_{t+i}``;
+        index: ``(T, P)`` each frame's unknowns.
+
+    Returns:
+        ``(rows, cols, values)`` of ``J^T J`` and ``(positions, values)`` of ``J^T r``.
+    """
+    count = len(residual)
+    hessian = np.einsum("tidp,tjdq->tijpq", blocks, blocks)  # (T - 2, 3, 3, P, P)
+    frame = np.arange(count)[:, None] + np.arange(3)  # (T - 2, 3): frame t + i
+    rows = index[frame][:, :, None, :, None]
+    cols = index[frame][:, None, :, None, :]
+    rows, cols = np.broadcast_arrays(rows, cols)
+    grad = np.einsum("tidp,td->tip", blocks, residual)
+    return rows.reshape(-1), cols.reshape(-1), hessian.reshape(-1), index[frame].reshape(-1), grad.reshape(-1)
 
 
 def _prior_terms(problem: BundleProblem, settings: BundleSettings, layout: np.ndarray, size: int
@@ -286,19 +314,19 @@ def _prior_terms(problem: BundleProblem, settings: BundleSettings, layout: np.nd
     add(sparse.identity(views, format="csr") / settings.focal_sigma, log_focal / settings.focal_sigma, focal_index)
     # Moving views: accelerations of rotation and centre.
     if frames >= 3:
-        rate2 = problem.rate**2
-        second = sparse.diags([1.0, -2.0, 1.0], [0, 1, 2], shape=(frames - 2, frames))
-        first = sparse.diags([-1.0, 1.0], [0, 1], shape=(frames - 2, frames - 1))
+        scale = problem.rate**2 / settings.camera_acceleration_sigma
         rotations, centres = numpy(problem.cam_rot), numpy(problem.cam_pos)
+        second = np.broadcast_to(np.array([1.0, -2.0, 1.0])[:, None, None] * np.eye(3), (frames - 2, 3, 3, 3))
         for k in np.flatnonzero(numpy(problem.moving).astype(bool)):
-            index = layout[:, k * CAMERA_PARAMETERS: k * CAMERA_PARAMETERS + 6].reshape(-1)  # (T * 6,)
-            scale = rate2 / settings.camera_acceleration_sigma
-            velocity = small_matrix_to_rotvec(np.swapaxes(rotations[k, :-1], -1, -2) @ rotations[k, 1:])
-            change = sparse.kron(first, sparse.eye(3))
-            pick = sparse.kron(sparse.eye(frames), sparse.csr_matrix(np.eye(6)[:3]))
-            add(change @ _angular_velocity_jacobian(rotations[k]) @ pick * scale, (first @ velocity).reshape(-1) * scale, index)
-            pick = sparse.kron(sparse.eye(frames), sparse.csr_matrix(np.eye(6)[3:]))
-            add(sparse.kron(second, sparse.eye(3)) @ pick * scale, (second @ centres[k]).reshape(-1) * scale, index)
+            index = layout[:, k * CAMERA_PARAMETERS: k * CAMERA_PARAMETERS + 6]  # (T, 6)
+            turn, turn_blocks = _acceleration_blocks(rotations[k])
+            move = centres[k, 2:] - 2.0 * centres[k, 1:-1] + centres[k, :-2]
+            for residual, blocks, unknowns in ((turn, turn_blocks, index[:, :3]), (move, second, index[:, 3:])):
+                r, c, v, at, g = _band_terms(residual * scale, blocks * scale, unknowns)
+                rows.append(r)
+                cols.append(c)
+                values.append(v)
+                np.add.at(gradient, at, g)
     prior = sparse.coo_matrix((np.concatenate(values), (np.concatenate(rows), np.concatenate(cols))), shape=(size, size))
     return prior.tocsr(), gradient
 
