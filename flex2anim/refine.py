@@ -287,6 +287,7 @@ class _Problem:
     focal0: torch.Tensor  # (K,)
     fps: float
     points: torch.Tensor | None = None  # (T, N, 3) input joints from the calibration stage, world
+    precision: torch.Tensor | None = None  # (K,) data weight of each view in the body fit (1: the expected noise)
 
 
 class _Parameters(torch.nn.Module):
@@ -341,7 +342,8 @@ def _objective(params: _Parameters, problem: _Problem, options: RefineOptions, r
     frames = problem.uv.shape[1]
     state = _state(params, problem)
     noise2 = options.noise_px**2
-    data = (problem.weight * geman_mcclure(_reprojection(state, problem), robust)).sum() / noise2
+    weight = problem.weight if problem.precision is None else problem.weight * problem.precision[:, None, None]
+    data = (weight * geman_mcclure(_reprojection(state, problem), robust)).sum() / noise2
     # The network's answer as the prior.
     root_cam = state["cam_rot"].transpose(-1, -2) @ state["root_rot"][None]
     root_dev = ((root_cam - problem.net_root_cam) ** 2).sum((-1, -2)) / 2.0  # ~ angle^2
@@ -1006,7 +1008,9 @@ def _fit_body(problem: _Problem, options: RefineOptions, deadline: float | None,
     """The body fitted through the calibrated cameras (bones too when ``free_bones``: one window per
     clip); the window's results as numpy arrays."""
     frames = problem.uv.shape[1]
-    # The cameras and focal lengths come from the calibration stage (or an earlier pass).
+    # The cameras and focal lengths come from the calibration stage (or an earlier pass); each view's
+    # detections are weighed by the noise they showed there.
+    problem = replace(problem, precision=_view_precision(problem, options))
     params = _optimise(problem, options, deadline, free_bones=free_bones)
     with torch.no_grad():
         state = _state(params, problem)
@@ -1023,6 +1027,20 @@ def _fit_body(problem: _Problem, options: RefineOptions, deadline: float | None,
         "focal": state["focal"].double().cpu().numpy(), "cam_rot": cam_rot_out, "cam_pos": cam_pos_out,
         "root_rot_cam": root_rot_cam, "root_pos_cam": root_pos_cam, "squared": squared,
     }
+
+
+#: Least per-view noise the body fit assumes, as a share of ``noise_px`` (exact 2D is not weighed infinitely).
+_NOISE_FLOOR = 0.5
+
+
+def _view_precision(problem: _Problem, options: RefineOptions) -> torch.Tensor:
+    """``(K,)`` each view's data weight in the body fit: ``(noise_px / s_k)^2`` with ``s_k`` the view's
+    median reprojection error of the calibration stage's joints (image units, at least
+    :data:`_NOISE_FLOOR` ``noise_px``), so that a noisy view counts less against the priors and the
+    other views."""
+    spread = _medians_px(_point_residuals(problem), problem.weight.double().cpu().numpy(), np.ones(problem.uv.shape[0]))
+    spread = np.maximum(np.nan_to_num(spread, nan=options.noise_px), _NOISE_FLOOR * options.noise_px)
+    return torch.as_tensor((options.noise_px / spread) ** 2, dtype=problem.uv.dtype, device=problem.uv.device)
 
 
 def _squared_from_tracks(local: np.ndarray, bones: np.ndarray, root_rot_cam: np.ndarray, root_pos_cam: np.ndarray,
