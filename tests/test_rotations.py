@@ -106,3 +106,25 @@ def test_torch_and_numpy_paths_agree(rots, order):
         assert isinstance(array, np.ndarray) and isinstance(tensor, torch.Tensor)
         np.testing.assert_allclose(array, tensor.numpy(), atol=1e-6)
     assert R.matrix_to_quat(m.astype(np.float32)).dtype == np.float32
+
+
+def test_small_matrix_to_rotvec_inverts_rotvec_to_matrix() -> None:
+    from flex2anim.rotations import rotvec_to_matrix, small_matrix_to_rotvec
+
+    rotvecs = np.random.default_rng(4).normal(0.0, 0.8, (50, 3))
+    rotvecs[0] = 0.0
+    rotvecs[1] = [1e-8, 0.0, -2e-8]
+    matrices = Rotation.from_rotvec(rotvecs).as_matrix()
+    np.testing.assert_allclose(small_matrix_to_rotvec(matrices), rotvecs, atol=1e-9)
+    back = small_matrix_to_rotvec(rotvec_to_matrix(torch.as_tensor(rotvecs)))
+    np.testing.assert_allclose(back.numpy(), rotvecs, atol=1e-9)
+
+
+def test_inverse_right_jacobian_is_the_first_order_change_of_the_log() -> None:
+    from flex2anim.rotations import rotvec_to_inverse_right_jacobian
+
+    rng = np.random.default_rng(5)
+    for w in (np.zeros(3), np.array([1e-5, 0.0, 0.0]), rng.normal(0.0, 0.7, 3)):
+        step = 1e-6 * rng.normal(size=3)
+        moved = (Rotation.from_rotvec(w) * Rotation.from_rotvec(step)).as_rotvec()
+        np.testing.assert_allclose(moved - w, rotvec_to_inverse_right_jacobian(w) @ step, atol=1e-11)
