@@ -160,11 +160,6 @@ def geman_mcclure(squared: torch.Tensor, scale: float) -> torch.Tensor:
     return squared * s2 / (squared + s2)
 
 
-def _second_difference(x: torch.Tensor) -> torch.Tensor:
-    """``x[:, t+1] - 2 x[:, t] + x[:, t-1]`` along axis 1 of ``(K, T, ...)``."""
-    return x[:, 2:] - 2.0 * x[:, 1:-1] + x[:, :-2]
-
-
 def _angular_velocity(rotations: torch.Tensor) -> torch.Tensor:
     """``(K, T - 1, 3)`` ``log(R_t^T R_{t+1})`` of ``(K, T, 3, 3)`` rotations: radians per frame, camera frame."""
     return small_matrix_to_rotvec(rotations[:, :-1].transpose(-1, -2) @ rotations[:, 1:])
@@ -177,7 +172,7 @@ def _camera_smoothness(problem: BundleProblem, settings: BundleSettings) -> torc
         return problem.points.new_zeros(())
     rate2 = problem.rate**2
     total = ((_angular_velocity(problem.cam_rot[moving]).diff(dim=1) * rate2 / settings.camera_acceleration_sigma) ** 2).sum()
-    return total + ((_second_difference(problem.cam_pos[moving]) * rate2 / settings.camera_acceleration_sigma) ** 2).sum()
+    return total + ((problem.cam_pos[moving].diff(n=2, dim=1) * rate2 / settings.camera_acceleration_sigma) ** 2).sum()
 
 
 def cost(problem: BundleProblem, settings: BundleSettings, robust: float) -> torch.Tensor:
@@ -320,7 +315,7 @@ def _prior_terms(problem: BundleProblem, settings: BundleSettings, layout: np.nd
         for k in np.flatnonzero(numpy(problem.moving).astype(bool)):
             index = layout[:, k * CAMERA_PARAMETERS: k * CAMERA_PARAMETERS + 6]  # (T, 6)
             turn, turn_blocks = _acceleration_blocks(rotations[k])
-            move = centres[k, 2:] - 2.0 * centres[k, 1:-1] + centres[k, :-2]
+            move = np.diff(centres[k], n=2, axis=0)
             for residual, blocks, unknowns in ((turn, turn_blocks, index[:, :3]), (move, second, index[:, 3:])):
                 r, c, v, at, g = _band_terms(residual * scale, blocks * scale, unknowns)
                 rows.append(r)
@@ -460,7 +455,7 @@ def _solve_bordered(matrix: sparse.csr_matrix, rhs: np.ndarray, free: np.ndarray
 
 def _step(problem: BundleProblem, settings: BundleSettings, system: _System, damping: float) -> BundleProblem:
     """The problem moved by one damped Gauss-Newton step (Schur complement on the points)."""
-    frames, width = system.layout.shape
+    frames = system.layout.shape[0]
     views = problem.cam_rot.shape[0]
     size = system.prior.shape[0]
     static = not bool(problem.moving.any())
@@ -536,7 +531,7 @@ def point_information(problem: BundleProblem, settings: BundleSettings, robust: 
     """``(T, N, 3, 3)`` each point's information matrix from its own residuals (reprojection, the
     point prior and the rigid bones' diagonal part) at the current values: the inverse of its
     Gaussian uncertainty, metres^-2."""
-    hpp = _normal_equations(problem, settings, robust).hpp
+    hpp = _normal_equations(problem, replace(settings, free_cameras=False), robust).hpp  # the points' terms only
     frames, points = problem.points.shape[:2]
     blocks = hpp.reshape(frames, points, 3, points, 3)
     index = torch.arange(points, device=hpp.device)

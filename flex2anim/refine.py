@@ -330,13 +330,6 @@ def _reprojection(state: dict[str, torch.Tensor], problem: _Problem) -> torch.Te
     return ((uv - problem.uv) ** 2).sum(-1)
 
 
-def _second_difference(x: torch.Tensor, dim: int) -> torch.Tensor:
-    n = x.shape[dim]
-    if n < 3:
-        return x.new_zeros(())
-    return x.narrow(dim, 2, n - 2) - 2 * x.narrow(dim, 1, n - 2) + x.narrow(dim, 0, n - 2)
-
-
 def _objective(params: _Parameters, problem: _Problem, options: RefineOptions, robust: float) -> torch.Tensor:
     """The MAP objective per frame (a sum of squared normalised errors divided by ``T``)."""
     frames = problem.uv.shape[1]
@@ -353,7 +346,7 @@ def _objective(params: _Parameters, problem: _Problem, options: RefineOptions, r
     prior = prior + (bones**2).sum() / options.bone_sigma**2
     # Smoothness (accelerations in units per second^2).
     rate2 = problem.fps**2
-    accel = _second_difference(state["world"], 0) * rate2
+    accel = state["world"].diff(n=2, dim=0) * rate2
     prior = prior + (accel**2).sum() / options.acceleration_sigma**2
     if not bool(problem.moving.any()):
         feet = state["world"][:, list(FOOT_JOINTS)]
@@ -704,8 +697,8 @@ def refine(
         cam_pos[:] = problem.cam_pos0.double().cpu().numpy()
         focal = problem.focal0.double().cpu().numpy()
         answer = replace(answer, bone_lengths=problem.bones0.double().cpu().numpy())
-        decided, why = _moving_views(answer, uv, confidence, pixel_scale, cam_rot, cam_pos, focal, requested, fps, options,
-                                     deadline, device)
+        decided, why, probed = _moving_views(answer, uv, confidence, pixel_scale, cam_rot, cam_pos, focal, requested, fps,
+                                             options, deadline, device)
         moving |= decided
         notes += why
         rigs = tuple("moving" if m else "static" for m in moving)
@@ -715,7 +708,9 @@ def refine(
         bones = answer.bone_lengths.astype(np.float64)
         for window in windows:
             part = slice(window[0], window[1])
-            reuse = problem if fixed and stride == 1 and len(windows) == 1 else None
+            # A calibration already done for this window: the first one (static, every frame), or the
+            # rig decision's (its probe covered the clip).
+            reuse = (problem if stride == 1 else None) if fixed else probed
             result = _solve_window(_slice_answer(answer, part), uv[:, part], confidence[:, part], pixel_scale,
                                    cam_rot[:, part], cam_pos[:, part], focal, moving, fps, options, deadline, device,
                                    view_weight, fixed=fixed, calibrated=reuse, free_bones=len(windows) == 1)
@@ -840,7 +835,8 @@ AUTO_GAIN_MOVING_RIG = 1.05
 
 def _moving_views(answer: NetworkAnswer, uv: np.ndarray, confidence: np.ndarray, pixel_scale: np.ndarray,
                   cam_rot: np.ndarray, cam_pos: np.ndarray, focal: np.ndarray, rigs: Sequence[str], fps: float,
-                  options: RefineOptions, deadline: float | None, device: torch.device) -> tuple[np.ndarray, tuple[str, ...]]:
+                  options: RefineOptions, deadline: float | None, device: torch.device
+                  ) -> tuple[np.ndarray, tuple[str, ...], _Problem | None]:
     """Decide the ``auto`` views by forward selection on the middle :data:`PROBE_FRAMES` frames.
 
     The probe window is calibrated with every auto view moving, and with the views found so far
@@ -851,20 +847,22 @@ def _moving_views(answer: NetworkAnswer, uv: np.ndarray, confidence: np.ndarray,
     without it: one moving view's misfit spreads over the others' in a joint fit.
 
     Returns:
-        ``((K,) bool moving, one note per auto view)``.
+        ``((K,) bool moving, one note per auto view, the probe's calibration with the views decided
+        moving where the probe is the whole clip, else None)``.
     """
     views, frames = uv.shape[:2]
     auto = np.array([r == "auto" for r in rigs])
     declared = np.array([r == "moving" for r in rigs])
     if not auto.any() or frames < 3:
-        return np.zeros(views, dtype=bool), ()
+        return np.zeros(views, dtype=bool), (), None
     begin = max(0, (frames - PROBE_FRAMES) // 2)
     part = slice(begin, begin + PROBE_FRAMES)
+    fits: dict[tuple[bool, ...], _Problem] = {}
 
     def medians(moving: np.ndarray) -> np.ndarray:
         problem = _window_problem(_slice_answer(answer, part), uv[:, part], confidence[:, part], pixel_scale,
                                   cam_rot[:, part], cam_pos[:, part], focal, moving, fps, device, np.ones(views))
-        problem = _calibrated(problem, options, deadline, recalibrate=True)
+        problem = fits[tuple(moving)] = _calibrated(problem, options, deadline, recalibrate=True)
         return _medians_px(_point_residuals(problem), confidence[:, part], pixel_scale)
 
     moving_px = medians(declared | auto)
@@ -885,7 +883,7 @@ def _moving_views(answer: NetworkAnswer, uv: np.ndarray, confidence: np.ndarray,
     decided = moving & auto
     notes = tuple(f"view {k}: {'moving' if decided[k] else 'static'} (a static camera fits it to {reported[k]:.1f} px, "
                   f"one posed per frame to {moving_px[k]:.1f} px)" for k in np.flatnonzero(auto))
-    return decided, notes
+    return decided, notes, fits[tuple(moving)] if frames <= PROBE_FRAMES else None
 
 
 def _network_points(answer: NetworkAnswer) -> np.ndarray:
