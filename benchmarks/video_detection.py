@@ -20,7 +20,7 @@ its figures).
    detection, reconstruction, BVH), with the default refinement and with ``--no-refine``.
 6. Accuracy against Pose2Sim's triangulation (PA-MPJPE on the 12 limb joints, as
    ``flex2anim eval --pose2sim`` does), the shipped model on these detections beside the same
-   model on the OpenPose detections.
+   model on the OpenPose detections, the network alone and refined.
 
 Usage::
 
@@ -43,9 +43,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from flex2anim.evaluation import metrics  # noqa: E402
 from flex2anim.evaluation.pose2sim import (  # noqa: E402
-    CALIBRATION_FROM_TRC, LIMB_JOINTS, demo_folder, flex_limb_points, read_calibration, read_trc,
+    demo_folder, flex_limb_points, flex_refined_limb_points, limb_reference, limb_scores, read_calibration, read_trc,
 )
 from flex2anim.keypoints import load_keypoints  # noqa: E402
 from flex2anim.keypoints.layouts import LAYOUTS, mirror_indices  # noqa: E402
@@ -235,7 +234,8 @@ def main() -> None:
             cpu = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
             print(f"  4 x 100 frames -> BVH{' ' + extra[0] if extra else ''}: wall {wall:.1f} s, CPU {cpu:.1f} s (target <= 40 s)")
 
-    print("\n6. PA-MPJPE (mm) against Pose2Sim's triangulation, 12 limb joints, shipped model, 4 views")
+    print("\n6. PA-MPJPE (mm) against Pose2Sim's triangulation, 12 limb joints, shipped model, 4 views: "
+          "the network alone (--no-refine) and refined (what run does by default)")
     import torch
 
     from flex2anim.model.checkpoint import load_flex_model
@@ -243,7 +243,7 @@ def main() -> None:
     model = load_flex_model(None, torch.device("cpu"))
     calibration = read_calibration(next((demo_folder() / "S00_Calibration").glob("*.toml")))
     trc = read_trc(next(p for p in sorted((TRIAL / "pose-3d").glob("*.trc")) if "filt" not in p.name))
-    reference = trc.positions[:, [trc.names.index(m) for m, _ in LIMB_JOINTS]] @ CALIBRATION_FROM_TRC.T
+    reference = limb_reference(trc)
     for label, joints, sizes in (
         ("OpenPose pose-associated", np.stack([keypoints_to_input_joints(v.keypoints, "body25b") for v in openpose.views]),
          [(v.width, v.height) for v in openpose.views]),
@@ -257,9 +257,12 @@ def main() -> None:
         frames = min(joints.shape[1], len(reference))
         widths = np.array([s[0] for s in sizes], dtype=float)
         heights = np.array([s[1] for s in sizes], dtype=float)
-        pred = flex_limb_points(model, joints[:, :frames], widths, heights, openpose.fps)
-        ref_cam = calibration.to_camera(reference[:frames])[: len(joints)]
-        print(f"  {label}: {metrics.pa_mpjpe(pred, ref_cam):.1f} mm ({frames} frames)")
+        raw_pa = limb_scores(flex_limb_points(model, joints[:, :frames], widths, heights, openpose.fps),
+                             reference[:frames], calibration)[0]
+        refined, result = flex_refined_limb_points(model, joints[:, :frames], widths, heights, openpose.fps)
+        refined_pa = limb_scores(refined, reference[:frames], calibration)[0]
+        print(f"  {label}: network alone {raw_pa:.1f} mm, refined {refined_pa:.1f} mm "
+              f"({'kept' if result.refined else 'rejected'}; {frames} frames)")
 
 
 if __name__ == "__main__":

@@ -74,9 +74,10 @@ class RefineOptions:
         rotation_sigma: spread of the joint rotations around the network's, radians.
         root_rotation_sigma: spread of each view's root rotation around the network's, radians.
         bone_sigma: spread of the bone lengths around the network's, log units.
-        acceleration_sigma: joint acceleration spread of the body fit, metres / s^2.
-        point_acceleration_sigma: the same for smoothing the calibration stage's joints (which the
-            body fit is then drawn to).
+        acceleration_sigma: scale of the body fit's Cauchy penalty ``log(1 + |a|^2 / sigma^2)`` on
+            each joint's acceleration ``a``, metres / s^2.
+        point_acceleration_sigma: joint acceleration spread of the Gaussian smoother of the
+            calibration stage's joints (which the body fit is then drawn to), metres / s^2.
         camera_acceleration_sigma: moving cameras' centre acceleration spread, metres / s^2 (rotation:
             the same number in radians / s^2).
         contact_sigma: foot speed spread in contact, metres / s.
@@ -105,7 +106,7 @@ class RefineOptions:
     rotation_sigma: float = 0.35
     root_rotation_sigma: float = 0.5
     bone_sigma: float = 0.15
-    acceleration_sigma: float = 30.0
+    acceleration_sigma: float = 6.0
     point_acceleration_sigma: float = 10.0
     camera_acceleration_sigma: float = 3.0
     contact_sigma: float = 0.1
@@ -347,7 +348,9 @@ def _objective(params: _Parameters, problem: _Problem, options: RefineOptions, r
     # Smoothness (accelerations in units per second^2).
     rate2 = problem.fps**2
     accel = state["world"].diff(n=2, dim=0) * rate2
-    prior = prior + (accel**2).sum() / options.acceleration_sigma**2
+    # A Cauchy penalty: quadratic for small accelerations (jitter), logarithmic for large ones (a
+    # swing or an impact is not smoothed away).
+    prior = prior + torch.log1p((accel**2).sum(-1) / options.acceleration_sigma**2).sum()
     if not bool(problem.moving.any()):
         feet = state["world"][:, list(FOOT_JOINTS)]
         speed2 = ((feet[1:] - feet[:-1]) ** 2).sum(-1) * rate2
