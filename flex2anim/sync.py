@@ -18,6 +18,8 @@ makes them one consistent multi-view recording is found:
   fraction of a frame by a parabola through its neighbours;
 * pair confidence: ``1 - e1 / e2`` in ``[0, 1]``, ``e1`` the best score and ``e2`` the best one
   more than ``PEAK_EXCLUSION`` frames from it (how clearly the best lag wins);
+* a view whose detector labelled left and right the other way round (a person seen from behind)
+  is scored both ways: each pair's lag is the better of the two labellings';
 * the offsets of all views at once: weighted least squares over the pairwise lags (weights: the
   pair confidences), view 0 fixed at 0, so that one poor pair is outvoted by the others; each
   view's confidence is the largest confidence among its pairs.
@@ -177,15 +179,24 @@ def pair_lag(a: np.ndarray, b: np.ndarray) -> tuple[float, float, float]:
 def estimate_offsets(tracks: Sequence[Track], layout: str) -> tuple[np.ndarray, np.ndarray, float]:
     """``(offsets (K,) seconds, confidence (K,), common fps)`` of tracks in ``layout`` (module docstring)."""
     fps = max(t.fps for t in tracks)
-    signals = [resample_at_times(keypoints_to_input_joints(t.keypoints, layout), t.fps, rate_positions(len(t.keypoints), t.fps, fps) / t.fps)
-               for t in tracks]
+    mirror = mirror_indices(layout)
+
+    def signal(track: Track, keypoints: np.ndarray) -> np.ndarray:
+        return resample_at_times(keypoints_to_input_joints(keypoints, layout), track.fps,
+                                 rate_positions(len(keypoints), track.fps, fps) / track.fps)
+
+    signals = [signal(t, t.keypoints) for t in tracks]
+    mirrored = [signal(t, t.keypoints[:, mirror]) for t in tracks]
     count = len(tracks)
     rows, targets, weights = [], [], []
     confidence = np.zeros(count)
     confidence[0] = 1.0
     for i in range(count):
         for j in range(i + 1, count):
-            lag, _, conf = pair_lag(signals[i], signals[j])
+            # As labelled, or with one view's left and right exchanged (a detector that reads a person
+            # seen from behind as facing it labels a whole view mirrored): whichever fits better.
+            lag, _, conf = min(pair_lag(signals[i], signals[j]), pair_lag(signals[i], mirrored[j]),
+                               key=lambda found: found[1] if np.isfinite(found[1]) else np.inf)
             if not np.isfinite(lag) or conf <= 0:
                 continue
             row = np.zeros(count)

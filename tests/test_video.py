@@ -145,6 +145,21 @@ def test_sync_recovers_cut_offsets_on_real_keypoints(associated) -> None:
     assert result.clip.num_frames < length
 
 
+@pytest.mark.parametrize("mirrored", [1, 2])
+def test_sync_with_a_view_labelled_mirrored_throughout(associated, mirrored) -> None:
+    """The same cuts with one view's left and right exchanged for the whole clip (a detector's guess
+    for a person seen from behind; as labelled no lag fits, and the offsets were 8-49 frames off):
+    every offset still comes back within a frame."""
+    from flex2anim.keypoints.layouts import mirror_indices
+
+    cuts, length = (0, 7, 13, 22), 78
+    mirror = mirror_indices(associated.layout)
+    views = [(v.name, v.keypoints[:, mirror] if k == mirrored else v.keypoints, v.width, v.height)
+             for k, v in enumerate(associated.views)]
+    result = synchronise(_cut_tracks(views, cuts, length), associated.layout, "auto")
+    assert np.all(np.abs(np.array(result.offsets) * 60.0 - np.array(cuts)) <= 1.0), result.offsets
+
+
 #: How far (frames at 60 fps) auto sync may be off on MediaPipe's own detections of the demo: not
 #: the +-1 frame of OpenPose's (docs/video.md#synchronisation says why; the swaps left in, cam02
 #: comes out 3 frames off).
