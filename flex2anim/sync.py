@@ -19,7 +19,9 @@ makes them one consistent multi-view recording is found:
 * pair confidence: ``1 - e1 / e2`` in ``[0, 1]``, ``e1`` the best score and ``e2`` the best one
   more than ``PEAK_EXCLUSION`` frames from it (how clearly the best lag wins);
 * a view whose detector labelled left and right the other way round (a person seen from behind)
-  is scored both ways: each pair's lag is the better of the two labellings';
+  is scored both ways: a pair's lag comes from the exchanged labels where their best score is at
+  most :data:`MIRROR_GAIN` of the labels' own (a view swapped for only a stretch of frames fits
+  neither way much better, and then the labels as they are decide);
 * the offsets of all views at once: weighted least squares over the pairwise lags (weights: the
   pair confidences), view 0 fixed at 0, so that one poor pair is outvoted by the others; each
   view's confidence is the largest confidence among its pairs.
@@ -55,6 +57,9 @@ PEAK_EXCLUSION = 3
 MAX_LENGTH_RATIO = 3.0
 #: The synchronised span must cover at least this fraction of the shortest view.
 MIN_COMMON_FRACTION = 0.25
+#: A view counts as mirrored when its joints with left and right exchanged fit one two-view
+#: geometry (with the reference view, or in a pair) at most this share as badly as as labelled.
+MIRROR_GAIN = 0.5
 
 
 @dataclass(frozen=True)
@@ -194,9 +199,11 @@ def estimate_offsets(tracks: Sequence[Track], layout: str) -> tuple[np.ndarray, 
     for i in range(count):
         for j in range(i + 1, count):
             # As labelled, or with one view's left and right exchanged (a detector that reads a person
-            # seen from behind as facing it labels a whole view mirrored): whichever fits better.
-            lag, _, conf = min(pair_lag(signals[i], signals[j]), pair_lag(signals[i], mirrored[j]),
-                               key=lambda found: found[1] if np.isfinite(found[1]) else np.inf)
+            # seen from behind as facing it labels a whole view mirrored) where that fits clearly better.
+            lag, error, conf = pair_lag(signals[i], signals[j])
+            exchanged = pair_lag(signals[i], mirrored[j])
+            if exchanged[1] <= MIRROR_GAIN * error or (np.isfinite(exchanged[1]) and not np.isfinite(error)):
+                lag, _, conf = exchanged
             if not np.isfinite(lag) or conf <= 0:
                 continue
             row = np.zeros(count)
@@ -269,11 +276,6 @@ def synchronise(tracks: Sequence[Track], layout: str, mode: str = "auto", source
         confidence = np.ones(len(tracks))
     clip, start = align_tracks(tracks, offsets, fps, layout, source)
     return SyncResult(tuple(float(o) for o in offsets), tuple(float(c) for c in confidence), fps, clip, start)
-
-
-#: A view counts as mirrored when its joints with left and right exchanged fit one two-view
-#: geometry with the reference view at most this share as badly as its joints as labelled.
-MIRROR_GAIN = 0.5
 
 
 def mirrored_views(clip: KeypointClip, reference: int = 0) -> list[int]:
