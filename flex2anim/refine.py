@@ -11,11 +11,13 @@ bundle adjustment in which the person is the calibration object:
   (world-from-camera rotation and centre; one pose for a *static* view, one per frame for a *moving*
   view) and a focal length in image units (fixed when given).  Rotations are parametrised as
   axis-angle corrections ``R = R_0 exp([delta])`` of their initial values.
-* **Objective** (a MAP estimate; every term is a squared error divided by its expected spread):
-  confidence-weighted robust (Geman-McClure) reprojection error of all input joints in all views,
-  perspective projection in image units; priors keeping the joint rotations, the per-view root
-  rotations and the bone lengths near the network's; the focal lengths near their prior; joint and
-  camera accelerations small; feet with a high contact probability not sliding (static rigs only).
+* **Objective** (a MAP estimate; every term is a squared error divided by its expected spread,
+  but for the joints' accelerations, which have a Cauchy penalty so that a real swing is not
+  smoothed away): confidence-weighted robust (Geman-McClure) reprojection error of all input joints
+  in all views, perspective projection in image units; priors keeping the joint rotations, the
+  per-view root rotations and the bone lengths near the network's; the focal lengths near their
+  prior; joint and camera accelerations small; feet with a high contact probability not sliding
+  (static rigs only).
 * **Stages**: the cameras are calibrated first with the body relaxed to free joints held together by
   rigid bones (Levenberg-Marquardt, :mod:`flex2anim.bundle`; a moving view has a pose per frame), from
   two starts — the network's relative cameras, and the essential matrices of the 2D alone
