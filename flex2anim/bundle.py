@@ -19,8 +19,8 @@ No residual couples two frames' points, so the normal equations have one dense `
 per frame; the points are eliminated with the Schur complement (Triggs et al., "Bundle adjustment,
 a modern synthesis", 2000).  What is left couples the static cameras and the bones with everything,
 and a moving view's frame with its neighbours two frames either side: a small dense system when no
-view moves, else a sparse banded one with a dense border (solved by a sparse LU).  Rotations are
-updated multiplicatively, ``R <- R exp([delta]_x)``.
+view moves, else a banded one with a dense border (banded Cholesky, then the border's Schur
+complement).  Rotations are updated multiplicatively, ``R <- R exp([delta]_x)``.
 
 Everything is float64 torch; shapes: ``K`` views, ``T`` frames, ``N`` points, ``B`` rigid bones.
 """

@@ -334,7 +334,8 @@ def _reprojection(state: dict[str, torch.Tensor], problem: _Problem) -> torch.Te
 
 
 def _objective(params: _Parameters, problem: _Problem, options: RefineOptions, robust: float) -> torch.Tensor:
-    """The MAP objective per frame (a sum of squared normalised errors divided by ``T``)."""
+    """The MAP objective per frame (squared normalised errors, and the Cauchy acceleration penalty,
+    summed and divided by ``T``)."""
     frames = problem.uv.shape[1]
     state = _state(params, problem)
     noise2 = options.noise_px**2

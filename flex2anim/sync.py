@@ -58,7 +58,7 @@ MAX_LENGTH_RATIO = 3.0
 #: The synchronised span must cover at least this fraction of the shortest view.
 MIN_COMMON_FRACTION = 0.25
 #: A view counts as mirrored when its joints with left and right exchanged fit one two-view
-#: geometry (with the reference view, or in a pair) at most this share as badly as as labelled.
+#: geometry (with the reference view, or in a pair) at most this share as badly as its labels do.
 MIRROR_GAIN = 0.5
 
 
@@ -191,7 +191,8 @@ def estimate_offsets(tracks: Sequence[Track], layout: str) -> tuple[np.ndarray, 
                                  rate_positions(len(keypoints), track.fps, fps) / track.fps)
 
     signals = [signal(t, t.keypoints) for t in tracks]
-    mirrored = [signal(t, t.keypoints[:, mirror]) for t in tracks]
+    sided = bool(np.any(mirror != np.arange(len(mirror))))  # a layout without left and right has nothing to exchange
+    mirrored = [signal(t, t.keypoints[:, mirror]) if sided and k > 0 else None for k, t in enumerate(tracks)]
     count = len(tracks)
     rows, targets, weights = [], [], []
     confidence = np.zeros(count)
@@ -201,9 +202,10 @@ def estimate_offsets(tracks: Sequence[Track], layout: str) -> tuple[np.ndarray, 
             # As labelled, or with one view's left and right exchanged (a detector that reads a person
             # seen from behind as facing it labels a whole view mirrored) where that fits clearly better.
             lag, error, conf = pair_lag(signals[i], signals[j])
-            exchanged = pair_lag(signals[i], mirrored[j])
-            if exchanged[1] <= MIRROR_GAIN * error or (np.isfinite(exchanged[1]) and not np.isfinite(error)):
-                lag, _, conf = exchanged
+            if mirrored[j] is not None:
+                exchanged = pair_lag(signals[i], mirrored[j])
+                if exchanged[1] <= MIRROR_GAIN * error or (np.isfinite(exchanged[1]) and not np.isfinite(error)):
+                    lag, _, conf = exchanged
             if not np.isfinite(lag) or conf <= 0:
                 continue
             row = np.zeros(count)
