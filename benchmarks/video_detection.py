@@ -5,7 +5,8 @@ its figures).
    The black rows at the top and bottom of each frame are counted to tell how the narrower videos
    were made from the 1088 px ones (scaled by width ratio and letterboxed); detections are mapped
    back to the 1088 px pixels with that, before any comparison.
-2. Detection speed: decoding + MediaPipe Pose per video (frames/s, wall and CPU).
+2. Detection speed: decoding (ahead, in a thread) + MediaPipe Pose per video (frames/s, wall and
+   CPU); and the four videos through ``detect_videos`` (two at a time on two cores).
 3. Agreement with the demo's OpenPose detections (``pose-associated/``, BODY_25B) on the joints
    both have: median and 90th percentile pixel distance per joint and per camera; and the frames
    where the two disagree on left/right (the distance shrinks with one side's labels swapped);
@@ -52,8 +53,9 @@ from flex2anim.keypoints.mapping import keypoints_to_input_joints  # noqa: E402
 from flex2anim.keypoints.swaps import fix_left_right_swaps  # noqa: E402
 from flex2anim.resample import resample_at_times  # noqa: E402
 from flex2anim.sync import Track, estimate_offsets  # noqa: E402
-from flex2anim.video.decode import probe_video, read_frame_at, read_frames  # noqa: E402
+from flex2anim.video.decode import probe_video, read_ahead, read_frame_at, read_frames  # noqa: E402
 from flex2anim.video.detect import MediaPipePose  # noqa: E402
+from flex2anim.video.tracks import detect_videos  # noqa: E402
 
 TRIAL = demo_folder() / "S00_P00_SingleParticipant" / "S00_P00_T01_BalancingTrial"
 CAMERAS = ("cam01", "cam02", "cam03", "cam04")
@@ -146,16 +148,25 @@ def main() -> None:
               f"black rows top {top}, bottom {bottom}; picture {info.width}x{content} "
               f"= {view.width}x{view.height} scaled by {1 / scale:.4f} -> {view.height / scale:.1f} rows")
 
-    print("\n2. detection speed (decode + MediaPipe Pose, model complexity 1)")
+    print("\n2. detection speed (decode + MediaPipe Pose, model complexity 1), one video at a time, "
+          "decoded ahead in a thread as `detect` does")
     detector = MediaPipePose(fix_swaps=False)
     raw = {}
     for name, path in zip(CAMERAS, videos):
         info = probe_video(path)
         wall, cpu = time.perf_counter(), time.process_time()
-        raw[name] = detector.detect(read_frames(info), info.width, info.height)
+        raw[name] = detector.detect(read_ahead(read_frames(info)), info.width, info.height)
         wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
         print(f"  {name} {info.width}x{info.height}: {info.frame_count / wall:.1f} frames/s wall, "
               f"{info.frame_count / cpu:.1f} frames/s per CPU second (target >= 20)")
+    wall, cpu = time.perf_counter(), time.process_time()
+    together, _ = detect_videos(videos, MediaPipePose(fix_swaps=False), progress=False)
+    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    frames = sum(len(track.keypoints) for track in together)
+    same = all(np.array_equal(track.keypoints, raw[name]) for track, name in zip(together, CAMERAS))
+    print(f"  all four through detect_videos ({min(len(videos), os.cpu_count() or 1)} at a time): {wall:.1f} s wall, "
+          f"{frames / wall:.1f} frames/s in all, {frames / cpu:.1f} per CPU second; keypoints identical to "
+          f"one at a time: {same}")
 
     fixes = {name: fix_left_right_swaps(raw[name], "mediapipe33") for name in CAMERAS}
     detections = {name: fix.keypoints for name, fix in fixes.items()}

@@ -64,6 +64,37 @@ def test_probe_demo_video() -> None:
     assert frame.shape == (1920, 1088, 3) and frame.dtype == np.uint8
 
 
+def test_read_ahead_keeps_order_raises_where_decoding_failed_and_stops_when_closed() -> None:
+    import threading
+
+    from flex2anim.video.decode import read_ahead
+
+    assert [int(f[0]) for f in read_ahead(iter([np.full(2, i) for i in range(10)]), depth=2)] == list(range(10))
+
+    def failing():
+        yield np.zeros(1)
+        raise InputError("frame 1 is 3x3, expected 2x2", "clip.mp4")
+
+    frames = read_ahead(failing())
+    assert next(frames).shape == (1,)
+    with pytest.raises(InputError, match="frame 1"):
+        next(frames)
+
+    closed = threading.Event()
+
+    def endless():
+        try:
+            while True:
+                yield np.zeros(1)
+        finally:
+            closed.set()
+
+    frames = read_ahead(endless(), depth=1)
+    next(frames)
+    frames.close()
+    assert closed.is_set() and not any(t.name == "flex2anim-decode" for t in threading.enumerate())
+
+
 def _scale_to_openpose(keypoints: np.ndarray, width: int) -> np.ndarray:
     """cam01/cam02 (1080 wide) are the 1088-wide frames scaled by 1080/1088 with 7-pixel black bars
     above and below (see docs/benchmarks.md): back to OpenPose's pixels."""

@@ -9,6 +9,8 @@ is done here, so that the reported size and the frames always agree.
 
 from __future__ import annotations
 
+import queue
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
@@ -120,6 +122,58 @@ def read_frames(info: VideoInfo, frames: int | None = None) -> Iterator[np.ndarr
             done += 1
     finally:
         capture.release()
+
+
+def read_ahead(frames: Iterator[np.ndarray], depth: int = 4) -> Iterator[np.ndarray]:
+    """The same frames, decoded up to ``depth`` ahead in a background thread (OpenCV releases the
+    GIL while it decodes, so decoding overlaps the detector's work on the previous frames).
+
+    An error raised while decoding is raised here, at the frame where it happened; closing the
+    returned generator early stops the thread.
+    """
+    if depth < 1:
+        raise ValueError(f"depth must be at least 1, got {depth}")
+    slots: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    done = object()
+
+    def produce() -> None:
+        try:
+            for frame in frames:
+                while not stop.is_set():
+                    try:
+                        slots.put(frame, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            item: object = done
+        except BaseException as error:  # handed to the consumer, raised there
+            item = error
+        while not stop.is_set():
+            try:
+                slots.put(item, timeout=0.1)
+                return
+            except queue.Full:
+                continue
+
+    worker = threading.Thread(target=produce, name="flex2anim-decode", daemon=True)
+    worker.start()
+    try:
+        while True:
+            item = slots.get()
+            if item is done:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        worker.join()
+        close = getattr(frames, "close", None)
+        if close is not None:
+            close()
 
 
 def read_frame_at(info: VideoInfo, index: int) -> np.ndarray:

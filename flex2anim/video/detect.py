@@ -33,7 +33,11 @@ OFF_IMAGE_MARGIN = 0.05
 
 
 class Detector(Protocol):
-    """Frames of one video -> one person's keypoints per frame."""
+    """Frames of one video -> one person's keypoints per frame.
+
+    :func:`flex2anim.video.tracks.detect_videos` calls ``detect`` for several videos at once from
+    different threads, so a detector keeps each call's state (models, tracks) inside the call.
+    """
 
     name: str
     layout: str
