@@ -312,7 +312,8 @@ def _state(params: _Parameters, problem: _Problem) -> dict[str, torch.Tensor]:
     # which swing a whole limb); the local rotations follow as parent^T @ joint.
     eye = torch.eye(3, dtype=problem.uv.dtype, device=problem.uv.device).expand(problem.global0.shape[0], 1, 3, 3)
     global_rot = torch.cat([eye, problem.global0[:, 1:] @ rotvec_to_matrix(params.local)], dim=1)
-    local = torch.cat([problem.local0[:, :1], global_rot[:, list(PARENTS[1:])].transpose(-1, -2) @ global_rot[:, 1:]], dim=1)
+    parents = global_rot.index_select(1, torch.as_tensor(PARENTS[1:], device=global_rot.device))
+    local = torch.cat([problem.local0[:, :1], parents.transpose(-1, -2) @ global_rot[:, 1:]], dim=1)
     bones = problem.bones0 * torch.exp(params.bones - params.bones.mean())
     root_rot = problem.root_rot0 @ rotvec_to_matrix(params.root_rot)
     root_pos = problem.root_pos0 + params.root_pos
@@ -325,10 +326,23 @@ def _state(params: _Parameters, problem: _Problem) -> dict[str, torch.Tensor]:
             "cam_pos": problem.cam_pos0, "focal": problem.focal0, "world": world}
 
 
-def _reprojection(state: dict[str, torch.Tensor], problem: _Problem) -> torch.Tensor:
-    """``(K, T, N)`` squared reprojection errors, image units squared."""
-    inputs = state["world"][:, list(INPUT_INDICES)]
-    in_cam = world_to_camera(inputs[None], state["cam_rot"], state["cam_pos"])
+def _inputs(state: dict[str, torch.Tensor]) -> torch.Tensor:
+    """``(T, N, 3)`` the input joints among the state's world points."""
+    return state["world"].index_select(1, torch.as_tensor(INPUT_INDICES, device=state["world"].device))
+
+
+def _reprojection(state: dict[str, torch.Tensor], problem: _Problem, inputs: torch.Tensor | None = None) -> torch.Tensor:
+    """``(K, T, N)`` squared reprojection errors, image units squared (``inputs``: :func:`_inputs`
+    of the state, when already taken)."""
+    inputs = _inputs(state) if inputs is None else inputs
+    cam_rot, cam_pos = state["cam_rot"], state["cam_pos"]
+    if cam_rot.shape[1] == 1:
+        # Static cameras: one product per view over all frames (not one per view and frame).
+        views, (frames, count) = cam_rot.shape[0], inputs.shape[:2]
+        in_cam = ((inputs[None] - cam_pos[:, :, None]).reshape(views, frames * count, 3) @ cam_rot[:, 0]).reshape(
+            views, frames, count, 3)
+    else:
+        in_cam = world_to_camera(inputs[None], cam_rot, cam_pos)
     uv = project(in_cam, state["focal"][:, None])
     return ((uv - problem.uv) ** 2).sum(-1)
 
@@ -338,9 +352,10 @@ def _objective(params: _Parameters, problem: _Problem, options: RefineOptions, r
     summed and divided by ``T``)."""
     frames = problem.uv.shape[1]
     state = _state(params, problem)
+    inputs = _inputs(state)
     noise2 = options.noise_px**2
     weight = problem.weight if problem.precision is None else problem.weight * problem.precision[:, None, None]
-    data = (weight * geman_mcclure(_reprojection(state, problem), robust)).sum() / noise2
+    data = (weight * geman_mcclure(_reprojection(state, problem, inputs), robust)).sum() / noise2
     # The network's answer as the prior.
     root_cam = state["cam_rot"].transpose(-1, -2) @ state["root_rot"][None]
     root_dev = ((root_cam - problem.net_root_cam) ** 2).sum((-1, -2)) / 2.0  # ~ angle^2
@@ -363,7 +378,7 @@ def _objective(params: _Parameters, problem: _Problem, options: RefineOptions, r
         # Stay near the calibration stage's joints (a triangulation through the estimated cameras),
         # weighted by how well each was seen.
         seen = problem.weight.sum(0) / problem.weight.shape[0]
-        near = ((state["world"][:, list(INPUT_INDICES)] - problem.points) ** 2).sum(-1)
+        near = ((inputs - problem.points) ** 2).sum(-1)
         prior = prior + (seen * near).sum() / options.point_sigma**2
     # The gauge: the world root on average where it started.
     gauge = (params.root_rot.mean(0) ** 2).sum() + (params.root_pos.mean(0) ** 2).sum()

@@ -272,15 +272,21 @@ def rotvec_to_matrix(rotvec: torch.Tensor) -> torch.Tensor:
     import torch
 
     _check_last(rotvec, (3,), "rotvec")
-    angle2 = (rotvec * rotvec).sum(-1, keepdim=True)[..., None]
+    x, y, z = rotvec.unbind(-1)
+    angle2 = x * x + y * y + z * z
     small = angle2 < 1e-8
     angle = angle2.clamp_min(1e-16).sqrt()
     # sin(t)/t and (1 - cos t)/t^2 with their Taylor series near 0.
     a = torch.where(small, 1.0 - angle2 / 6.0, torch.sin(angle) / angle)
     b = torch.where(small, 0.5 - angle2 / 24.0, (1.0 - torch.cos(angle)) / angle2.clamp_min(1e-16))
-    skew = cross_matrix(rotvec)
-    eye = torch.eye(3, dtype=rotvec.dtype, device=rotvec.device)
-    return eye + a * skew + b * (skew @ skew)
+    # I + a [r]_x + b [r]_x^2 with [r]_x^2 = r r^T - t^2 I, written per entry (no 3x3 products:
+    # this sits in the refinement's inner loop).
+    diagonal = 1.0 - b * angle2
+    bx, by, bz = b * x, b * y, b * z
+    ax, ay, az = a * x, a * y, a * z
+    bxy, bxz, byz = bx * y, bx * z, by * z
+    entries = (diagonal + bx * x, bxy - az, bxz + ay, bxy + az, diagonal + by * y, byz - ax, bxz - ay, byz + ax, diagonal + bz * z)
+    return torch.stack(entries, dim=-1).reshape(rotvec.shape[:-1] + (3, 3))
 
 
 @_numpy_compatible
