@@ -719,8 +719,7 @@ def refine(
         focal = problem.focal0.double().cpu().numpy()
         answer = replace(answer, bone_lengths=problem.bones0.double().cpu().numpy())
         decided, why, probed = _moving_views(answer, uv, confidence, pixel_scale, cam_rot, cam_pos, focal, requested, fps,
-                                             options, deadline, device,
-                                             static_fit=problem if stride == 1 and frames <= PROBE_FRAMES else None)
+                                             options, deadline, device)
         moving |= decided
         notes += why
         rigs = tuple("moving" if m else "static" for m in moving)
@@ -857,8 +856,8 @@ AUTO_GAIN_MOVING_RIG = 1.05
 
 def _moving_views(answer: NetworkAnswer, uv: np.ndarray, confidence: np.ndarray, pixel_scale: np.ndarray,
                   cam_rot: np.ndarray, cam_pos: np.ndarray, focal: np.ndarray, rigs: Sequence[str], fps: float,
-                  options: RefineOptions, deadline: float | None, device: torch.device,
-                  static_fit: _Problem | None = None) -> tuple[np.ndarray, tuple[str, ...], _Problem | None]:
+                  options: RefineOptions, deadline: float | None, device: torch.device
+                  ) -> tuple[np.ndarray, tuple[str, ...], _Problem | None]:
     """Decide the ``auto`` views by forward selection on the middle :data:`PROBE_FRAMES` frames.
 
     The probe window is calibrated with every auto view moving, and with the views found so far
@@ -866,9 +865,7 @@ def _moving_views(answer: NetworkAnswer, uv: np.ndarray, confidence: np.ndarray,
     The view whose static median reprojection error most exceeds its moving one is let move, if by
     more than :data:`AUTO_GAIN` times (:data:`AUTO_GAIN_MOVING_RIG` once a view moves) and a quarter
     of the expected noise (below that both fit about exactly), and the static fit is repeated
-    without it: one moving view's misfit spreads over the others' in a joint fit.  ``static_fit``:
-    the static calibration already made on every frame of a clip no longer than the probe (it is
-    then the probe's all-static fit).
+    without it: one moving view's misfit spreads over the others' in a joint fit.
 
     Returns:
         ``((K,) bool moving, one note per auto view, the probe's calibration with the views decided
@@ -884,12 +881,9 @@ def _moving_views(answer: NetworkAnswer, uv: np.ndarray, confidence: np.ndarray,
     fits: dict[tuple[bool, ...], _Problem] = {}
 
     def medians(moving: np.ndarray) -> np.ndarray:
-        if static_fit is not None and not moving.any():
-            problem = fits[tuple(moving)] = static_fit
-        else:
-            problem = _window_problem(_slice_answer(answer, part), uv[:, part], confidence[:, part], pixel_scale,
-                                      cam_rot[:, part], cam_pos[:, part], focal, moving, fps, device, np.ones(views))
-            problem = fits[tuple(moving)] = _calibrated(problem, options, deadline, recalibrate=True)
+        problem = _window_problem(_slice_answer(answer, part), uv[:, part], confidence[:, part], pixel_scale,
+                                  cam_rot[:, part], cam_pos[:, part], focal, moving, fps, device, np.ones(views))
+        problem = fits[tuple(moving)] = _calibrated(problem, options, deadline, recalibrate=True)
         return _medians_px(_point_residuals(problem), confidence[:, part], pixel_scale)
 
     moving_px = medians(declared | auto)
