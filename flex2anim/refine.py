@@ -43,6 +43,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 import torch
+from threadpoolctl import threadpool_limits
 
 from flex2anim.bundle import BundleProblem, BundleSettings, adjust, geman_mcclure, point_information, smooth_points
 from flex2anim.camera import cameras_to_root_tracks, project, root_tracks_to_cameras, world_to_camera
@@ -661,6 +662,18 @@ def refine(
         device: where the optimisation runs.
         progress: called with the number of frames finished after each window.
     """
+    # numpy's and scipy's BLAS run one thread here: their small solves gain nothing from more, and
+    # their idle threads spinning beside torch's made the moving-camera solves ~3x slower on 2 cores.
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _refine(answer, keypoints, pixel_scale, fps, focal, reference, options, device, progress)
+
+
+def _refine(
+    answer: NetworkAnswer, keypoints: np.ndarray, pixel_scale: np.ndarray, fps: float, focal: np.ndarray,
+    reference: int, options: RefineOptions | None, device: torch.device | str,
+    progress: Callable[[int], None] | None,
+) -> Refinement:
+    """:func:`refine`'s work."""
     options = options or RefineOptions()
     start = time.perf_counter()
     deadline = None if options.time_budget is None else start + options.time_budget
