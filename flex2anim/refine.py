@@ -661,6 +661,8 @@ def refine(
         options: see :class:`RefineOptions`.
         device: where the optimisation runs.
         progress: called with the number of frames finished after each window.
+
+    While it runs, numpy's and scipy's BLAS are held to one thread, process-wide (``threadpoolctl``).
     """
     # numpy's and scipy's BLAS run one thread here: their small solves gain nothing from more, and
     # their idle threads spinning beside torch's made the moving-camera solves ~3x slower on 2 cores.
