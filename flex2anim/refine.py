@@ -323,25 +323,18 @@ def _state(params: _Parameters, problem: _Problem) -> dict[str, torch.Tensor]:
     joints = global_rotations_to_positions(global_rot, offsets[:NUM_JOINTS], PARENTS)
     body = torch.cat([joints, end_site_positions(joints, global_rot, END_SITE_PARENTS, offsets[NUM_JOINTS:])], dim=-2)
     world = body @ root_rot.transpose(-1, -2) + root_pos[:, None]
+    inputs = world.index_select(1, torch.as_tensor(INPUT_INDICES, device=world.device))
     return {"local": local, "bones": bones, "root_rot": root_rot, "root_pos": root_pos, "cam_rot": problem.cam_rot0,
-            "cam_pos": problem.cam_pos0, "focal": problem.focal0, "world": world}
+            "cam_pos": problem.cam_pos0, "focal": problem.focal0, "world": world, "inputs": inputs}
 
 
-def _inputs(state: dict[str, torch.Tensor]) -> torch.Tensor:
-    """``(T, N, 3)`` the input joints among the state's world points."""
-    return state["world"].index_select(1, torch.as_tensor(INPUT_INDICES, device=state["world"].device))
-
-
-def _reprojection(state: dict[str, torch.Tensor], problem: _Problem, inputs: torch.Tensor | None = None) -> torch.Tensor:
-    """``(K, T, N)`` squared reprojection errors, image units squared (``inputs``: :func:`_inputs`
-    of the state, when already taken)."""
-    inputs = _inputs(state) if inputs is None else inputs
-    cam_rot, cam_pos = state["cam_rot"], state["cam_pos"]
+def _reprojection(state: dict[str, torch.Tensor], problem: _Problem) -> torch.Tensor:
+    """``(K, T, N)`` squared reprojection errors, image units squared."""
+    inputs, cam_rot, cam_pos = state["inputs"], state["cam_rot"], state["cam_pos"]
     if cam_rot.shape[1] == 1:
-        # Static cameras: one product per view over all frames (not one per view and frame).
-        views, (frames, count) = cam_rot.shape[0], inputs.shape[:2]
-        in_cam = ((inputs[None] - cam_pos[:, :, None]).reshape(views, frames * count, 3) @ cam_rot[:, 0]).reshape(
-            views, frames, count, 3)
+        # Static cameras: every frame's joints as one point set per view (one product per view, not
+        # one per view and frame).
+        in_cam = world_to_camera(inputs.reshape(1, -1, 3), cam_rot, cam_pos).reshape((len(cam_rot),) + inputs.shape)
     else:
         in_cam = world_to_camera(inputs[None], cam_rot, cam_pos)
     uv = project(in_cam, state["focal"][:, None])
@@ -353,10 +346,9 @@ def _objective(params: _Parameters, problem: _Problem, options: RefineOptions, r
     summed and divided by ``T``)."""
     frames = problem.uv.shape[1]
     state = _state(params, problem)
-    inputs = _inputs(state)
     noise2 = options.noise_px**2
     weight = problem.weight if problem.precision is None else problem.weight * problem.precision[:, None, None]
-    data = (weight * geman_mcclure(_reprojection(state, problem, inputs), robust)).sum() / noise2
+    data = (weight * geman_mcclure(_reprojection(state, problem), robust)).sum() / noise2
     # The network's answer as the prior.
     root_cam = state["cam_rot"].transpose(-1, -2) @ state["root_rot"][None]
     root_dev = ((root_cam - problem.net_root_cam) ** 2).sum((-1, -2)) / 2.0  # ~ angle^2
@@ -379,7 +371,7 @@ def _objective(params: _Parameters, problem: _Problem, options: RefineOptions, r
         # Stay near the calibration stage's joints (a triangulation through the estimated cameras),
         # weighted by how well each was seen.
         seen = problem.weight.sum(0) / problem.weight.shape[0]
-        near = ((inputs - problem.points) ** 2).sum(-1)
+        near = ((state["inputs"] - problem.points) ** 2).sum(-1)
         prior = prior + (seen * near).sum() / options.point_sigma**2
     # The gauge: the world root on average where it started.
     gauge = (params.root_rot.mean(0) ** 2).sum() + (params.root_pos.mean(0) ** 2).sum()

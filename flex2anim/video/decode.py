@@ -137,26 +137,25 @@ def read_ahead(frames: Iterator[np.ndarray], depth: int = 4) -> Iterator[np.ndar
     stop = threading.Event()
     done = object()
 
+    def offer(item: object) -> bool:
+        """Queue ``item`` once there is room; ``False`` if the consumer stopped first."""
+        while not stop.is_set():
+            try:
+                slots.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
     def produce() -> None:
         try:
             for frame in frames:
-                while not stop.is_set():
-                    try:
-                        slots.put(frame, timeout=0.1)
-                        break
-                    except queue.Full:
-                        continue
-                if stop.is_set():
+                if not offer(frame):
                     return
             item: object = done
         except BaseException as error:  # handed to the consumer, raised there
             item = error
-        while not stop.is_set():
-            try:
-                slots.put(item, timeout=0.1)
-                return
-            except queue.Full:
-                continue
+        offer(item)
 
     worker = threading.Thread(target=produce, name="flex2anim-decode", daemon=True)
     worker.start()
