@@ -98,7 +98,7 @@ class RefineOptions:
     """
 
     rig: str | tuple[str, ...] = "auto"
-    iterations: int = 200
+    iterations: int = 120
     calibration_frames: int = 240
     time_budget: float | None = None
     focal_fixed: bool = False
@@ -119,7 +119,7 @@ class RefineOptions:
     accept_ratio: float = 0.8
     chunk_frames: int = 1500
     overlap_frames: int = 60
-    learning_rate: float = 0.02
+    learning_rate: float = 0.03
 
     def __post_init__(self) -> None:
         rigs = (self.rig,) if isinstance(self.rig, str) else tuple(self.rig)
@@ -508,10 +508,11 @@ def _triangulated(problem: _Problem) -> torch.Tensor:
 _SWINGS: tuple[tuple[int, int], ...] = tuple(
     (JOINT_NAMES.index(joint), POINT_NAMES.index(target))
     for joint, target in (
-        ("Spine", "Spine1"), ("Neck", "Head"), ("Head", "HeadTop"),
+        ("Spine", "Spine1"), ("Spine1", "Head"), ("Neck", "Head"), ("Head", "HeadTop"),
         ("LeftUpLeg", "LeftLeg"), ("LeftLeg", "LeftFoot"), ("LeftFoot", "LeftToeEnd"),
         ("RightUpLeg", "RightLeg"), ("RightLeg", "RightFoot"), ("RightFoot", "RightToeEnd"),
-        ("LeftArm", "LeftForeArm"), ("LeftForeArm", "LeftHand"), ("RightArm", "RightForeArm"), ("RightForeArm", "RightHand"),
+        ("LeftShoulder", "LeftArm"), ("LeftArm", "LeftForeArm"), ("LeftForeArm", "LeftHand"),
+        ("RightShoulder", "RightArm"), ("RightArm", "RightForeArm"), ("RightForeArm", "RightHand"),
     )
 )
 

@@ -22,8 +22,6 @@ from _standin_flex import StandInFlex
 
 FRAMES = 24
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "pose2sim_balancing.json"
-#: Small budgets keep the tests fast; the benchmarks use the defaults.
-FAST = dict(iterations=200)
 
 
 def _truth(seed: int, views: int = 3, orbit: dict[int, float] | None = None) -> tuple[dict, NetworkAnswer, np.ndarray]:
@@ -106,7 +104,7 @@ def test_refinement_from_a_perturbed_truth_converges_back() -> None:
     size = sample["image_size"].astype(np.float64)
     keypoints = image_unit_keypoints(sample["keypoints_px"], size[:, 0], size[:, 1])
     start = _perturbed(truth, np.random.default_rng(1), degrees=6.0)
-    options = RefineOptions(rig="static", focal_fixed=True, noise_px=0.002, **FAST)
+    options = RefineOptions(rig="static", focal_fixed=True, noise_px=0.002)
     result = refine(start, keypoints, size.max(-1), 30.0, focal, 0, options)
     assert result.refined and result.rig == ("static",) * 3
     true_points = np.asarray(sample["points_camera"])[:, :, list(INPUT_INDICES)] + sample["root_camera"][:, :, None]
@@ -126,7 +124,7 @@ def test_a_static_rig_comes_out_static() -> None:
     size = sample["image_size"].astype(np.float64)
     keypoints = image_unit_keypoints(sample["keypoints_px"], size[:, 0], size[:, 1])
     result = refine(_perturbed(truth, np.random.default_rng(3), 4.0), keypoints, size.max(-1), 30.0, focal, 0,
-                    RefineOptions(focal_fixed=True, **FAST))
+                    RefineOptions(focal_fixed=True))
     assert result.rig == ("static",) * 3  # auto decided static
     spread = np.linalg.norm(result.camera_positions - result.camera_positions.mean(axis=1, keepdims=True), axis=-1)
     assert spread.max() < 0.01
@@ -140,7 +138,7 @@ def test_a_view_of_the_wrong_person_is_flagged() -> None:
     size = sample["image_size"].astype(np.float64)
     keypoints = image_unit_keypoints(keypoints_px, size[:, 0], size[:, 1])
     result = refine(_perturbed(truth, np.random.default_rng(5), 4.0), keypoints, size.max(-1), 30.0, focal, 0,
-                    RefineOptions(rig="static", focal_fixed=True, **FAST))
+                    RefineOptions(rig="static", focal_fixed=True))
     assert 2 in result.flagged
     assert any("view 2 fits much worse" in note for note in result.notes)
 
@@ -154,13 +152,13 @@ def test_a_fit_facing_away_from_the_networks_reading_is_rejected() -> None:
     turned = Rotation.from_rotvec([0.0, np.radians(60.0), 0.0]).as_matrix()
     network = NetworkAnswer(truth.local_rotations, truth.bone_lengths, turned @ truth.root_rotations, truth.root_positions,
                             truth.contacts, truth.reliable)
-    options = RefineOptions(rig="static", focal_fixed=True, **FAST)
+    options = RefineOptions(rig="static", focal_fixed=True)
     rejected = refine(network, keypoints, size.max(-1), 30.0, focal, 0, options)
     assert not rejected.refined
     assert any("degrees away from the network's reading" in note for note in rejected.notes)
     np.testing.assert_array_equal(rejected.root_rotations, network.root_rotations)
     kept = refine(network, keypoints, size.max(-1), 30.0, focal, 0, RefineOptions(
-        rig="static", focal_fixed=True, max_root_deviation_deg=180.0, **FAST))
+        rig="static", focal_fixed=True, max_root_deviation_deg=180.0))
     assert kept.refined
 
 
@@ -171,7 +169,7 @@ def test_a_moving_view_is_found_and_followed() -> None:
     size = sample["image_size"].astype(np.float64)
     keypoints = image_unit_keypoints(sample["keypoints_px"], size[:, 0], size[:, 1])
     result = refine(_perturbed(truth, np.random.default_rng(9), 4.0), keypoints, size.max(-1), 30.0, focal, 0,
-                    RefineOptions(focal_fixed=True, **FAST))
+                    RefineOptions(focal_fixed=True))
     assert result.refined and result.rig == ("static", "static", "moving")
     assert any(note.startswith("view 2: moving") for note in result.notes)
     world_from_cam = sample["camera_rotations"]

@@ -337,7 +337,7 @@ def write_outputs(
 @click.option("--rig", default="auto", show_default=True,
               help="Refinement camera model: auto, static or moving; one for all views or one per view comma-separated.")
 @click.option("--refine-iterations", type=int, default=None, metavar="N",
-              help="Refinement optimisation steps of the body fit (default 200).")
+              help="Refinement optimisation steps of the body fit (default 120).")
 @click.option("--refine-time", type=float, default=None, metavar="SECONDS", help="Refinement time budget per clip.")
 @click.option("--preview", type=click.Path(path_type=Path), help="Also render a preview (.png contact sheet, .gif/.mp4 animation).")
 @sync_option("Default: none.")
