@@ -40,6 +40,8 @@ from flex2anim.rotations import cross_matrix, rotvec_to_inverse_right_jacobian, 
 
 #: Parameters of one camera in the solve: rotation correction (3), centre correction (3), log focal (1).
 CAMERA_PARAMETERS = 7
+#: A robust stage ends early once a step lowers its cost by less than this share (converged).
+STAGE_TOLERANCE = 1e-3
 #: Stiffness of the constraint keeping the bone lengths' geometric mean.
 _MEAN_RIDGE = 1e6
 
@@ -104,7 +106,7 @@ class BundleSettings:
         free_cameras: the cameras, focal lengths and bones move (else only the points: a triangulation).
         free_focal: the focal lengths move (with ``free_cameras``).
         stages: robust scales, geometric from ``robust_start`` to ``robust_end``.
-        iterations: Levenberg-Marquardt steps per stage.
+        iterations: Levenberg-Marquardt steps per stage at most (:data:`STAGE_TOLERANCE`).
     """
 
     noise: float
@@ -497,7 +499,9 @@ def _step(problem: BundleProblem, settings: BundleSettings, system: _System, dam
 
 
 def adjust(problem: BundleProblem, settings: BundleSettings, deadline: float | None = None) -> BundleProblem:
-    """Minimise :func:`cost` by Levenberg-Marquardt, stage by stage over :func:`robust_scales`.
+    """Minimise :func:`cost` by Levenberg-Marquardt, stage by stage over :func:`robust_scales`
+    (at most ``settings.iterations`` steps per stage; fewer once a step gains under
+    :data:`STAGE_TOLERANCE` of the cost).
 
     Returns:
         the problem with the solved points, cameras, focal lengths and bone lengths (the data and
@@ -518,11 +522,14 @@ def adjust(problem: BundleProblem, settings: BundleSettings, deadline: float | N
                     continue
                 value = cost(candidate, settings, robust)
                 if bool(torch.isfinite(value)) and value < current:
+                    gain = float((current - value) / current.clamp_min(1e-300))
                     problem, current = candidate, value
                     damping = max(damping / 3.0, 1e-7)
                     break
                 damping *= 4.0
             else:
+                break
+            if gain < STAGE_TOLERANCE:
                 break
     return problem
 
