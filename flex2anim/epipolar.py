@@ -80,8 +80,10 @@ def eight_point(x0: np.ndarray, xk: np.ndarray) -> np.ndarray:
     h0 = np.einsum("...ij,...nj->...ni", t0, _homogeneous(x0))
     hk = np.einsum("...ij,...nj->...ni", tk, _homogeneous(xk))
     system = (hk[..., :, :, None] * h0[..., :, None, :]).reshape(h0.shape[:-1] + (9,))
-    _, _, vt = np.linalg.svd(system)
-    e = vt[..., -1, :].reshape(system.shape[:-2] + (3, 3))
+    # The least-squares null vector: the 9 x 9 normal matrix's eigenvector of the smallest eigenvalue
+    # (an SVD of the N x 9 system also builds its N x N left factor).
+    _, vectors = np.linalg.eigh(np.swapaxes(system, -1, -2) @ system)
+    e = vectors[..., 0].reshape(system.shape[:-2] + (3, 3))
     e = np.swapaxes(tk, -1, -2) @ e @ t0
     u, _, vt = np.linalg.svd(e)
     return u @ np.diag([1.0, 1.0, 0.0]) @ vt
