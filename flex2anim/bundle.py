@@ -561,9 +561,13 @@ def smooth_points(points: np.ndarray, information: np.ndarray, rate: float, acce
         return points.copy()
     second = sparse.diags([1.0, -2.0, 1.0], [0, 1, 2], shape=(frames - 2, frames))
     smoothness = sparse.kron(second.T @ second, sparse.eye(3)) * (rate**2 / acceleration_sigma) ** 2
+    # The (3T, 3T) block diagonal of each point's information: entry (3t + i, 3t + j) holds I_t[i, j].
+    block = 3 * np.arange(frames)[:, None, None]
+    rows = np.broadcast_to(block + np.arange(3)[None, :, None], (frames, 3, 3)).reshape(-1)
+    cols = np.broadcast_to(block + np.arange(3)[None, None, :], (frames, 3, 3)).reshape(-1)
     out = np.empty_like(points)
     for n in range(count):
-        data = sparse.block_diag(list(information[:, n]), format="csc")
+        data = sparse.csc_matrix((information[:, n].reshape(-1), (rows, cols)), shape=(3 * frames, 3 * frames))
         rhs = (information[:, n] @ points[:, n, :, None])[..., 0].reshape(-1)
         out[:, n] = sparse_linalg.spsolve((data + smoothness).tocsc(), rhs).reshape(frames, 3)
     return out
