@@ -41,7 +41,7 @@ from flex2anim.rotations import cross_matrix, rotvec_to_inverse_right_jacobian, 
 #: Parameters of one camera in the solve: rotation correction (3), centre correction (3), log focal (1).
 CAMERA_PARAMETERS = 7
 #: A robust stage ends early once a step lowers its cost by less than this share (converged).
-STAGE_TOLERANCE = 1e-3
+STAGE_TOLERANCE = 3e-4
 #: Stiffness of the constraint keeping the bone lengths' geometric mean.
 _MEAN_RIDGE = 1e6
 
