@@ -6,7 +6,11 @@ are brought to one rate (the highest; lower ones are linearly interpolated in ti
 makes them one consistent multi-view recording is found:
 
 * the joints compared are the model's 19 input joints (:func:`flex2anim.keypoints.mapping.to_input_joints`),
-  the same body points for every detector's layout (a face-heavy layout does not dominate);
+  the same body points for every detector's layout (a face-heavy layout does not dominate), made without
+  the face keypoints (so without the head joint, and the head top where the layout has none): the face
+  turns with the head more than with the body, and detectors place it least alike across views (on the
+  Pose2Sim demo's MediaPipe detections, 12 cut sets, 9 rather than 7 sets had every offset within one
+  frame; OpenPose's stayed within 0.6 frame either way);
 * the cameras stand still and see one person, so at the right lag every joint of every shared
   frame is a correspondence of one rigid two-view geometry: ``x_b^T F x_a = 0`` for a single
   fundamental matrix ``F``. At a wrong lag the poses differ and no ``F`` fits them all;
@@ -40,7 +44,7 @@ import numpy as np
 
 from flex2anim.errors import InputError
 from flex2anim.keypoints.clip import KeypointClip, View, validate_clip
-from flex2anim.keypoints.layouts import mirror_indices
+from flex2anim.keypoints.layouts import face_indices, mirror_indices
 from flex2anim.keypoints.mapping import keypoints_to_input_joints
 from flex2anim.resample import rate_positions, resample_at_times
 
@@ -185,9 +189,12 @@ def estimate_offsets(tracks: Sequence[Track], layout: str) -> tuple[np.ndarray, 
     """``(offsets (K,) seconds, confidence (K,), common fps)`` of tracks in ``layout`` (module docstring)."""
     fps = max(t.fps for t in tracks)
     mirror = mirror_indices(layout)
+    face = face_indices(layout)
 
     def signal(track: Track, keypoints: np.ndarray) -> np.ndarray:
-        return resample_at_times(keypoints_to_input_joints(keypoints, layout), track.fps,
+        body = keypoints.copy()
+        body[..., face, 2] = 0.0
+        return resample_at_times(keypoints_to_input_joints(body, layout), track.fps,
                                  rate_positions(len(keypoints), track.fps, fps) / track.fps)
 
     signals = [signal(t, t.keypoints) for t in tracks]

@@ -4,6 +4,7 @@ the highest rate when read, then synchronised at that one rate."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -11,8 +12,8 @@ import pytest
 
 from flex2anim.cli import main
 from flex2anim.keypoints import load_keypoints, read_project_json
-from flex2anim.keypoints.layouts import LAYOUTS
-from flex2anim.sync import synchronise, tracks_of_clip
+from flex2anim.keypoints.layouts import LAYOUTS, face_indices
+from flex2anim.sync import estimate_offsets, synchronise, tracks_of_clip
 
 JOINTS = len(LAYOUTS["h36m17"])
 
@@ -104,3 +105,25 @@ def test_cut_demo_keypoints_with_a_30_fps_view_synchronise(shared_data, tmp_path
     result = synchronise(tracks_of_clip(clip), clip.layout, "auto")
     found = np.array(result.offsets) * 60.0
     assert np.all(np.abs(found - np.array(cuts)) <= 1.0), found
+
+
+def test_face_keypoints_do_not_steer_the_sync(shared_data) -> None:
+    """The offsets come from the body alone: scrambling every view's face keypoints (nose, eyes, ears)
+    leaves them exactly as they were."""
+    assert [LAYOUTS["body25b"][i] for i in face_indices("body25b")] == ["nose", "left_eye", "right_eye", "left_ear", "right_ear"]
+    assert "mouth_left" in [LAYOUTS["mediapipe33"][i] for i in face_indices("mediapipe33")] and face_indices("h36m17").size == 0
+    trial = shared_data("pose2sim_demo/S00_P00_SingleParticipant/S00_P00_T01_BalancingTrial")
+    clip = load_keypoints([trial / "pose-associated"])
+    tracks = tracks_of_clip(clip)
+    cut = [replace(t, keypoints=t.keypoints[c:c + 80]) for t, c in zip(tracks, (0, 5, 11, 17))]
+    rng = np.random.default_rng(3)
+    scrambled = []
+    for track in cut:
+        keypoints = track.keypoints.copy()
+        face = face_indices(clip.layout)
+        keypoints[:, face, :2] = rng.uniform(0, 1000, keypoints[:, face, :2].shape)
+        scrambled.append(replace(track, keypoints=keypoints))
+    offsets, _, _ = estimate_offsets(cut, clip.layout)
+    again, _, _ = estimate_offsets(scrambled, clip.layout)
+    np.testing.assert_array_equal(offsets, again)
+    assert np.all(np.abs(offsets * 60.0 - [0, 5, 11, 17]) <= 1.0), offsets * 60.0

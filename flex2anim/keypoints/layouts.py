@@ -94,6 +94,18 @@ def mirror_indices(layout: str) -> np.ndarray:
     return np.array([names.index(mirror_name(n)) if mirror_name(n) in names else i for i, n in enumerate(names)])
 
 
+#: First words of the face keypoints' names (``left_eye_inner``, ``mouth_left``, ``face_12``, ...).
+_FACE_WORDS = ("nose", "eye", "ear", "mouth", "face")
+
+
+def face_indices(layout: str) -> np.ndarray:
+    """``(F,)`` int: the keypoints of ``layout`` on the face (nose, eyes, ears, mouth, face contour);
+    empty for ``h36m17``, whose ``neck_nose`` is a head joint."""
+    words = [name.split("_") for name in layout_names(layout)]
+    return np.array([i for i, w in enumerate(words) if w[0] in _FACE_WORDS or (w[0] in ("left", "right") and w[1] in _FACE_WORDS)],
+                    dtype=np.int64)
+
+
 def is_prefix_layout(layout: str, of: str) -> bool:
     """Whether ``layout``'s keypoints are the first keypoints of layout ``of`` (``coco17`` of
     ``wholebody133``, ``body25b`` or ``halpe26``), so that ``of`` data can be read as ``layout``."""
