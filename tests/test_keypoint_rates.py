@@ -117,10 +117,10 @@ def test_face_keypoints_do_not_steer_the_sync(shared_data) -> None:
     tracks = tracks_of_clip(clip)
     cut = [replace(t, keypoints=t.keypoints[c:c + 80]) for t, c in zip(tracks, (0, 5, 11, 17))]
     rng = np.random.default_rng(3)
+    face = face_indices(clip.layout)
     scrambled = []
     for track in cut:
         keypoints = track.keypoints.copy()
-        face = face_indices(clip.layout)
         keypoints[:, face, :2] = rng.uniform(0, 1000, keypoints[:, face, :2].shape)
         scrambled.append(replace(track, keypoints=keypoints))
     offsets, _, _ = estimate_offsets(cut, clip.layout)
