@@ -58,9 +58,12 @@ def test_dlt_with_the_real_calibration_matches_the_reference_and_flex_runs(demo,
     model = FlexNet(ModelConfig(channels=16, skeleton_channels=8, heads=2, encoder_blocks=1)).eval()
     calibration = pose2sim.read_calibration(demo / "S00_Calibration" / "Calib_qualisys.toml")
     rows = pose2sim.evaluate_trial(trial, calibration, model, view_counts=(1, 4), refine=False)
-    dlt = [r for r in rows if r.method.startswith("DLT")]
+    dlt = [r for r in rows if r.method == "DLT, real calibration"]
     assert {r.detections for r in dlt} == {"pose", "pose-associated"}
     assert all(r.pa_mpjpe < 40.0 and r.mpjpe < 50.0 for r in dlt)
+    # The skeleton fitted to those points: a few mm off them (its bones cannot stretch), no better.
+    ik = {r.detections: r for r in rows if r.method == "DLT + IK, real calibration"}
+    assert all(0.0 <= ik[r.detections].pa_mpjpe - r.pa_mpjpe < 5.0 for r in dlt)
     flex = [r for r in rows if r.method == "FLEX"]
     assert sorted({r.views for r in flex}) == [1, 4]
     assert {r.views: r.subsets for r in flex} == {1: 4, 4: 1}  # every camera alone, then all four

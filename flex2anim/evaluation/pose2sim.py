@@ -7,7 +7,10 @@ Pose2Sim's own triangulation (``pose-3d/*.trc``, pseudo ground truth), on the li
   the reference in the camera frames.  Both are made relative to the hip midpoint first (the
   reference has no pelvis marker), and the model's camera-frame prediction is used as it is.
 * A sanity check: DLT triangulation of the same detections with the real calibration (lens
-  distortion, below 0.3 % here, is ignored) against the TRC.
+  distortion, below 0.3 % here, is ignored) against the TRC; and the bound for an answer in
+  flex2anim's form: the canonical skeleton (symmetric, constant bone lengths) fitted to those
+  points (:func:`flex2anim.evaluation.ik_baseline.fit_skeleton`), since the reference, a free
+  triangulation, lets its bones stretch from frame to frame.
 
 Pose2Sim writes TRC files Y up; its calibration world is Z up.  :data:`CALIBRATION_FROM_TRC`
 maps the first onto the second (found by reprojecting the TRC markers into the detections;
@@ -29,6 +32,7 @@ from scipy.spatial.transform import Rotation
 
 from flex2anim.errors import InputError
 from flex2anim.evaluation import metrics
+from flex2anim.evaluation.ik_baseline import fit_skeleton
 from flex2anim.evaluation.report import markdown_table
 from flex2anim.triangulation import triangulate
 from flex2anim.skeleton import INPUT_JOINT_NAMES
@@ -330,10 +334,15 @@ def evaluate_trial(
                         rows.append(RealRow(trial.name, detections, method, k, float(np.mean(pa)),
                                             float(np.mean([score[1] for score in scores])), frames,
                                             (float(np.min(pa)), float(np.max(pa))), len(scores)))
-        world = triangulate(joints[..., :2], joints[..., 2], calibration.projections()[:, None])[:, LIMB_INPUT]
+        world = triangulate(joints[..., :2], joints[..., 2], calibration.projections()[:, None])
         every = list(range(len(joints)))
         rows.append(RealRow(trial.name, detections, "DLT, real calibration", len(joints),
-                            *_scores(None, world, ref, calibration, every), frames))
+                            *_scores(None, world[:, LIMB_INPUT], ref, calibration, every), frames))
+        # The bound for any answer in flex2anim's form (one symmetric skeleton, constant bone lengths):
+        # the canonical skeleton fitted to those points.  The reference is a free triangulation.
+        fitted = fit_skeleton(world[:, : len(metrics.EVAL_POINTS)]).points[:, list(metrics.EVAL_POINTS)][:, LIMB_INPUT]
+        rows.append(RealRow(trial.name, detections, "DLT + IK, real calibration", len(joints),
+                            *_scores(None, fitted, ref, calibration, every), frames))
     return rows
 
 
