@@ -640,6 +640,7 @@ def refine(
     options: RefineOptions | None = None,
     device: torch.device | str = "cpu",
     progress: Callable[[int], None] | None = None,
+    cameras: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> Refinement:
     """Refine the network's answer against every view's 2D keypoints.
 
@@ -654,19 +655,23 @@ def refine(
         options: see :class:`RefineOptions`.
         device: where the optimisation runs.
         progress: called with the number of frames finished after each window.
+        cameras: one more start for the static calibration beside the network's cameras and the
+            2D's, e.g. a rough calibration: ``((K, 3, 3) world-from-camera rotations, (K, 3) centres
+            in metres)`` in the reference camera's frame (x right, y down, z forward); like the
+            others it is kept only where it explains the 2D best.
 
     While it runs, numpy's and scipy's BLAS are held to one thread, process-wide (``threadpoolctl``).
     """
     # numpy's and scipy's BLAS run one thread here: their small solves gain nothing from more, and
     # their idle threads spinning beside torch's made the moving-camera solves ~3x slower on 2 cores.
     with threadpool_limits(limits=1, user_api="blas"):
-        return _refine(answer, keypoints, pixel_scale, fps, focal, reference, options, device, progress)
+        return _refine(answer, keypoints, pixel_scale, fps, focal, reference, options, device, progress, cameras)
 
 
 def _refine(
     answer: NetworkAnswer, keypoints: np.ndarray, pixel_scale: np.ndarray, fps: float, focal: np.ndarray,
     reference: int, options: RefineOptions | None, device: torch.device | str,
-    progress: Callable[[int], None] | None,
+    progress: Callable[[int], None] | None, cameras: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> Refinement:
     """:func:`refine`'s work."""
     options = options or RefineOptions()
@@ -677,6 +682,9 @@ def _refine(
     keypoints = np.asarray(keypoints, dtype=np.float64)
     if keypoints.shape[:2] != (views, frames):
         raise ValueError(f"keypoints must be ({views}, {frames}, N, 3), got {keypoints.shape}")
+    if cameras is not None and (np.shape(cameras[0]) != (views, 3, 3) or np.shape(cameras[1]) != (views, 3)):
+        raise ValueError(f"cameras must be (({views}, 3, 3) rotations, ({views}, 3) centres), got "
+                         f"{np.shape(cameras[0])}, {np.shape(cameras[1])}")
     uv = np.nan_to_num(keypoints[..., :2])
     confidence = np.clip(np.nan_to_num(keypoints[..., 2]), 0.0, 1.0)
     focal = np.broadcast_to(np.asarray(focal, dtype=np.float64), (views,)).copy()
@@ -708,20 +716,25 @@ def _refine(
         problem = _problem(uv[:, sub], weights, pixel_scale, sub_answer, root_rot0, root_pos0, cam_rot[:, :1],
                            cam_pos[:, :1], focal, np.zeros(views, dtype=bool), fps / stride, device)
         problem = _calibrated(problem, options, deadline)
-        # A second start from the 2D alone (essential matrices), kept when it explains the 2D better:
-        # the network's relative cameras can be far off (a view it reads back to front, wide baselines).
-        epipolar = _epipolar_cameras(uv[:, sub], weights, focal, reference, answer.bone_lengths,
-                                     options.noise_px)
-        if epipolar is not None:
-            rot_e = np.broadcast_to(epipolar[0][:, None], (views, len(sub_answer.reliable[0]), 3, 3))
-            pos_e = np.broadcast_to(epipolar[1][:, None], (views, len(sub_answer.reliable[0]), 3))
-            root_rot_e, root_pos_e = _initial_world(sub_answer, rot_e, pos_e, weights.mean(-1) * sub_answer.reliable)
-            second = _calibrated(_problem(uv[:, sub], weights, pixel_scale, sub_answer, root_rot_e, root_pos_e,
-                                          rot_e[:, :1], pos_e[:, :1], focal, np.zeros(views, dtype=bool), fps / stride,
-                                          device), options, deadline)
-            if _calibration_cost(second, options) < _calibration_cost(problem, options):
-                problem = second
-                notes += ("cameras: the start from the 2D alone (epipolar geometry) fitted better than the network's",)
+        # Further starts, each kept when it explains the 2D better: from the 2D alone (essential
+        # matrices; the network's relative cameras can be far off: a view it reads back to front, wide
+        # baselines), and from the cameras the caller gave.
+        starts = [("the 2D alone (epipolar geometry)",
+                   _epipolar_cameras(uv[:, sub], weights, focal, reference, answer.bone_lengths, options.noise_px)),
+                  ("the cameras given", cameras)]
+        for label, start_cameras in starts:
+            if start_cameras is None:
+                continue
+            rot_s = np.broadcast_to(np.asarray(start_cameras[0], dtype=np.float64)[:, None], (views, len(sub_answer.reliable[0]), 3, 3))
+            pos_s = np.broadcast_to(np.asarray(start_cameras[1], dtype=np.float64)[:, None], (views, len(sub_answer.reliable[0]), 3))
+            root_rot_s, root_pos_s = _initial_world(sub_answer, rot_s, pos_s, weights.mean(-1) * sub_answer.reliable)
+            other = _calibrated(_problem(uv[:, sub], weights, pixel_scale, sub_answer, root_rot_s, root_pos_s,
+                                         rot_s[:, :1], pos_s[:, :1], focal, np.zeros(views, dtype=bool), fps / stride,
+                                         device), options, deadline)
+            if _calibration_cost(other, options) < _calibration_cost(problem, options):
+                problem = other
+                notes = tuple(n for n in notes if not n.startswith("cameras: the start from"))
+                notes += (f"cameras: the start from {label} fitted better than the network's",)
         cam_rot[:] = problem.cam_rot0.double().cpu().numpy()
         cam_pos[:] = problem.cam_pos0.double().cpu().numpy()
         focal = problem.focal0.double().cpu().numpy()

@@ -201,6 +201,25 @@ def test_refine_options_are_checked() -> None:
         RefineOptions(time_budget=0.0)
 
 
+
+def test_given_cameras_that_fit_worse_change_nothing_and_bad_shapes_are_refused() -> None:
+    sample, truth, focal = _truth(5)
+    size = sample["image_size"].astype(np.float64)
+    keypoints = image_unit_keypoints(sample["keypoints_px"], size[:, 0], size[:, 1])
+    start = _perturbed(truth, np.random.default_rng(6), degrees=4.0)
+    options = RefineOptions(rig="static", focal_fixed=True)
+    plain = refine(start, keypoints, size.max(-1), 30.0, focal, 0, options)
+    # Cameras half a turn off about the vertical (in the reference camera's frame): they explain the
+    # 2D far worse than the starts from the network and from the 2D, so the result is unchanged.
+    wrong = (np.stack([np.eye(3), *Rotation.from_euler("y", [[170.0], [-160.0]], degrees=True).as_matrix()]),
+             np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 8.0], [3.0, 0.0, 6.0]]))
+    given = refine(start, keypoints, size.max(-1), 30.0, focal, 0, options, cameras=wrong)
+    assert not any("cameras given" in note for note in given.notes)
+    np.testing.assert_array_equal(given.camera_rotations, plain.camera_rotations)
+    np.testing.assert_array_equal(given.local_rotations, plain.local_rotations)
+    with pytest.raises(ValueError, match="cameras must be"):
+        refine(start, keypoints, size.max(-1), 30.0, focal, 0, options, cameras=(wrong[0][:2], wrong[1][:2]))
+
 #: SHA-256 of the shipped example's BVH and GLB from the network alone (`--device cpu`, shipped model).
 #: Before the refinement existed (9cee518) `run` wrote 1dfa1186... and 759b3aaf...; `--no-refine` gave
 #: exactly those until the network learnt to run at its training frame rate (issue 16: the 60 fps
