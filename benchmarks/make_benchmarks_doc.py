@@ -150,6 +150,13 @@ matrices, 8-point RANSAC + robust refinement, known intrinsics; scale from the d
 skeleton, since nothing else fixes it); **DLT + IK**: the canonical skeleton fitted to the
 exact-camera DLT points with `scipy.optimize.least_squares` (rotations per frame, one set of bone
 lengths).  A "–" means not applicable.
+
+Real recording: the methods on the Pose2Sim demo's real OpenPose detections, scored against
+Pose2Sim's own triangulation (`pose-3d/*.trc`) on the 12 limb joints; **DLT, real calibration**
+triangulates the same detections with the same calibration as that reference (near zero on the
+static trial by construction), and **DLT + IK, real calibration** fits the canonical skeleton (one
+symmetric set of bone lengths, as every flex2anim answer has) to those points: the best an answer
+of flex2anim's form can score against a reference whose bones stretch from frame to frame.
 """
 
 
@@ -225,6 +232,9 @@ def main() -> None:
         Benchmark("Foot skate and floor penetration before and after clean-up", "benchmarks/cleanup_figures.py",
                   ("--clips", "2" if quick else "8"), 900),
         Benchmark("Videos in", "benchmarks/video_detection.py", ("--skip-run",) if quick else (), 1800),
+        Benchmark("The refinement started from the truth", "benchmarks/refine_from_truth.py",
+                  ("--data", str(mocap / "bandai"), "--data", str(mocap / "reactidle"),
+                   "--clips", "1" if quick else str(args.clips)), 900),
     ]
     sections.append("## Other benchmarks\n")
     sections += [benchmark_section(b) for b in benchmarks]
