@@ -155,8 +155,10 @@ Real recording: the methods on the Pose2Sim demo's real OpenPose detections, sco
 Pose2Sim's own triangulation (`pose-3d/*.trc`) on the 12 limb joints; **DLT, real calibration**
 triangulates the same detections with the same calibration as that reference (near zero on the
 static trial by construction), and **DLT + IK, real calibration** fits the canonical skeleton (one
-symmetric set of bone lengths, as every flex2anim answer has) to those points: the best an answer
-of flex2anim's form can score against a reference whose bones stretch from frame to frame.
+symmetric set of bone lengths, as every flex2anim answer has) to those points
+(`flex2anim.evaluation.ik_baseline.fit_skeleton`): what constant bones cost against a reference whose
+bones stretch from frame to frame (an indication, not a strict bound: the fit has its own
+regularisation, and on the 12-frame static trial the refinement scores below it).
 """
 
 

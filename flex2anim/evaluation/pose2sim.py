@@ -7,10 +7,11 @@ Pose2Sim's own triangulation (``pose-3d/*.trc``, pseudo ground truth), on the li
   the reference in the camera frames.  Both are made relative to the hip midpoint first (the
   reference has no pelvis marker), and the model's camera-frame prediction is used as it is.
 * A sanity check: DLT triangulation of the same detections with the real calibration (lens
-  distortion, below 0.3 % here, is ignored) against the TRC; and the bound for an answer in
-  flex2anim's form: the canonical skeleton (symmetric, constant bone lengths) fitted to those
-  points (:func:`flex2anim.evaluation.ik_baseline.fit_skeleton`), since the reference, a free
-  triangulation, lets its bones stretch from frame to frame.
+  distortion, below 0.3 % here, is ignored) against the TRC; and the canonical skeleton
+  (symmetric, constant bone lengths, the form of every flex2anim answer) fitted to those points
+  (:func:`flex2anim.evaluation.ik_baseline.fit_skeleton`): what constant bones cost against a
+  reference, a free triangulation, whose bones stretch from frame to frame (an indication, not a
+  strict bound: the fit has its own regularisation).
 
 Pose2Sim writes TRC files Y up; its calibration world is Z up.  :data:`CALIBRATION_FROM_TRC`
 maps the first onto the second (found by reprojecting the TRC markers into the detections;
@@ -338,8 +339,8 @@ def evaluate_trial(
         every = list(range(len(joints)))
         rows.append(RealRow(trial.name, detections, "DLT, real calibration", len(joints),
                             *_scores(None, world[:, LIMB_INPUT], ref, calibration, every), frames))
-        # The bound for any answer in flex2anim's form (one symmetric skeleton, constant bone lengths):
-        # the canonical skeleton fitted to those points.  The reference is a free triangulation.
+        # What an answer in flex2anim's form (one symmetric skeleton, constant bone lengths) costs
+        # against the reference, a free triangulation: the canonical skeleton fitted to those points.
         fitted = fit_skeleton(world[:, : len(metrics.EVAL_POINTS)]).points[:, list(metrics.EVAL_POINTS)][:, LIMB_INPUT]
         rows.append(RealRow(trial.name, detections, "DLT + IK, real calibration", len(joints),
                             *_scores(None, fitted, ref, calibration, every), frames))
