@@ -249,4 +249,8 @@ def test_no_refine_reproduces_the_output_from_before_the_refinement(tmp_path) ->
     np.testing.assert_allclose(ours.offsets, theirs.offsets, atol=1e-6)
     assert ours.frames.shape == theirs.frames.shape
     assert np.abs(ours.frames - theirs.frames).max() <= CHANNEL_TOLERANCE
-    assert glb.stat().st_size > 0
+    import pygltflib
+
+    document = pygltflib.GLTF2.load(str(glb))  # the GLB of the same motion: one keyframe per BVH frame
+    times = document.accessors[document.animations[0].samplers[0].input]
+    assert times.count == len(ours.frames)
