@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 from decimal import Decimal, InvalidOperation
 from pathlib import Path
+from typing import Sequence
 
 #: Numbers with more significant digits than this are shortened in messages.
 MAX_DIGITS = 12
@@ -22,6 +23,19 @@ def compact_number(text: str) -> str:
 def compact_numbers(message: str) -> str:
     """``message`` with every number of more than :data:`MAX_DIGITS` digits shortened."""
     return _LONG_NUMBER.sub(lambda match: compact_number(match.group(0)), message)
+
+
+def files_label(paths: Sequence[str | Path]) -> str:
+    """How messages name the files of one input: the path of a single file; files in one folder as
+    ``folder/{a.mp4,b.mp4}`` (a shell brace list, not every folder repeated on every line); else
+    the paths, comma-separated."""
+    paths = [Path(p) for p in paths]
+    if len(paths) == 1:
+        return str(paths[0])
+    parents = {p.parent for p in paths}
+    if len(parents) == 1 and all("," not in p.name for p in paths):
+        return str(paths[0].parent / ("{" + ",".join(p.name for p in paths) + "}"))
+    return ", ".join(map(str, paths))
 
 
 class InputError(ValueError):

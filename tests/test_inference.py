@@ -123,3 +123,12 @@ def test_options_and_devices_are_checked() -> None:
         resolve_device("tpu")
     assert resolve_device("cpu").type == "cpu"
     assert resolve_device("auto").type in ("cpu", "cuda")
+
+
+def test_files_of_one_input_are_named_compactly_in_messages() -> None:
+    from flex2anim.errors import files_label
+
+    assert files_label(["clip.json"]) == "clip.json"
+    assert files_label(["v/cam01.mp4", "v/cam02.mp4"]) == "v/{cam01.mp4,cam02.mp4}"
+    assert files_label(["a/cam01.mp4", "b/cam02.mp4"]) == "a/cam01.mp4, b/cam02.mp4"
+    assert files_label(["v/a,b.mp4", "v/c.mp4"]) == "v/a,b.mp4, v/c.mp4"  # a comma in a name: no brace list

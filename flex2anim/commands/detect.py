@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from flex2anim.errors import InputError
+from flex2anim.errors import InputError, files_label
 
 
 def sync_option(default_help: str):
@@ -48,7 +48,7 @@ def detect(videos: tuple[Path, ...], output: Path, detector: str, sync_mode: str
         raise InputError("the keypoint output must be a .json file", output)
     check_output_paths([output], videos)
     tracks, _ = detect_videos(list(videos), detector, fix_swaps=not no_swap_fix)
-    result = synchronise(tracks, "mediapipe33", sync_mode or "none", source=", ".join(map(str, videos)))
+    result = synchronise(tracks, "mediapipe33", sync_mode or "none", source=files_label(videos))
     if sync_mode not in (None, "none"):
         for line in describe(result, [t.name for t in tracks]):
             click.echo(f"flex2anim: sync: {line}", err=True)

@@ -27,7 +27,7 @@ import click
 
 from flex2anim.commands.output_paths import check_output_paths, sigterm_as_exit
 from flex2anim.commands.detect import swap_fix_option, sync_option
-from flex2anim.errors import InputError
+from flex2anim.errors import InputError, files_label
 
 if TYPE_CHECKING:
     from typing import Callable
@@ -146,7 +146,7 @@ def load_clips(jobs: list[ClipJob], layout: str | None, fps: float | None, width
         from flex2anim.video.tracks import detect_videos
 
         tracks, infos = detect_videos(videos, fix_swaps=fix_swaps)
-        result = synchronise(tracks, "mediapipe33", sync_mode or "none", source=", ".join(map(str, videos)))
+        result = synchronise(tracks, "mediapipe33", sync_mode or "none", source=files_label(videos))
         if fix_swaps:  # a view labelled mirrored throughout (seen from behind) has no swaps to undo in time
             result = replace(result, clip=unmirror(result.clip, mirrored_views(result.clip)))
         return [result.clip], [result if sync_mode not in (None, "none") else None], VideoFrames(infos, result)

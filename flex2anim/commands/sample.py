@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from flex2anim.errors import InputError
+from flex2anim.errors import InputError, files_label
 
 
 @click.command()
@@ -38,7 +38,7 @@ def sample(data, output, seed, views, noise, moving, window, frame, clip_name) -
     if clip_name is not None:
         clips = [c for c in clips if c.name == clip_name]
         if not clips:
-            raise InputError(f"no clip named {clip_name!r}", ", ".join(map(str, data)))
+            raise InputError(f"no clip named {clip_name!r}", files_label(data))
     dataset = FlexDataset(clips, split="all", window=window, views=views or VIEW_PROBABILITIES, noise=noise,
                           seed=seed, epoch_length=1, moving=moving)
     drawn = dataset[0]

@@ -35,7 +35,7 @@ from tqdm import tqdm
 from flex2anim import __version__
 from flex2anim.atomic import atomic_write
 from flex2anim.data.contacts import ContactThresholds, floor_levels, foot_contacts
-from flex2anim.errors import InputError
+from flex2anim.errors import InputError, files_label
 from flex2anim.motion import Motion
 from flex2anim.retarget import to_canonical_lengths
 from flex2anim.skeleton import DEFAULT_BONE_LENGTHS, NUM_JOINTS, Skeleton
@@ -209,7 +209,7 @@ def build_clip_cache(
     folders = [Path(f) for f in folders]
     paths = sorted(Path(p).resolve() for p in find_mocap_files(folders))
     if not paths:
-        raise InputError("no mocap files found", ", ".join(map(str, folders)))
+        raise InputError("no mocap files found", files_label(folders))
     cache_path = Path(cache_dir or default_cache_dir()) / f"clips-{cache_key(paths)}.npz"
     if cache_path.exists():
         return load_clip_file(cache_path)
@@ -222,7 +222,7 @@ def build_clip_cache(
         loaded = [_load_or_none(p) for p in tqdm(paths, **bar_options)]
     clips = [c for c in loaded if c is not None]
     if not clips:
-        raise InputError("no mocap file could be loaded", ", ".join(map(str, folders)))
+        raise InputError("no mocap file could be loaded", files_label(folders))
     save_clip_file(clips, cache_path)
     return clips
 

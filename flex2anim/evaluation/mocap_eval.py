@@ -14,7 +14,7 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
-from flex2anim.errors import InputError
+from flex2anim.errors import InputError, files_label
 from flex2anim.evaluation.report import MetricRow
 from flex2anim.evaluation.suite import MethodSpec, Sample, evaluate_setting
 
@@ -59,7 +59,7 @@ def select_clip_files(folders: Sequence[str | Path], count: int, seed: int) -> l
         raise InputError(f"--clips must be positive, got {count}")
     files = find_mocap_files([Path(f) for f in folders])
     if not files:
-        raise InputError("no mocap files found", ", ".join(map(str, folders)))
+        raise InputError("no mocap files found", files_label(folders))
     pool = [f for f in files if clip_split(f.name) == "val"] or list(files)
     chosen = np.random.default_rng(seed).permutation(len(pool))[: min(count, len(pool))]
     return [pool[i] for i in sorted(chosen)]

@@ -15,7 +15,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Sequence
 
-from flex2anim.errors import InputError
+from flex2anim.errors import InputError, files_label
 from flex2anim.keypoints import alphapose, coco, mediapipe, mmpose
 from flex2anim.keypoints.assemble import RawView, assemble_clip
 from flex2anim.keypoints.clip import KeypointClip
@@ -54,7 +54,7 @@ def load_keypoints(
     raws: list[RawView] = []
     for path in map(Path, paths):
         raws.extend(read_views(path, width=width, height=height, sequence=sequence))
-    source = str(paths[0]) if len(paths) == 1 else ", ".join(map(str, paths))
+    source = files_label(paths)
     return assemble_clip(raws, layout=layout, fps=fps, width=width, height=height, view_names=view_names, source=source)
 
 

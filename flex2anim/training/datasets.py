@@ -17,7 +17,7 @@ import torch
 
 from flex2anim.data.clips import Clip, build_clip_cache, load_clip_file, split_clips
 from flex2anim.data.dataset import FlexDataset, make_validation_batches
-from flex2anim.errors import InputError
+from flex2anim.errors import InputError, files_label
 from flex2anim.training.config import TrainConfig
 
 #: Validation sets ``name: (noise level, views)``: moving virtual cameras, exact and
@@ -128,5 +128,5 @@ def load_clips(sources: Sequence[str | Path], workers: int | None = None, progre
     if mocap:
         clips.extend(build_clip_cache(mocap, workers=workers, progress=progress))
     if not clips:
-        raise InputError("no clips found", ", ".join(map(str, sources)))
+        raise InputError("no clips found", files_label(sources))
     return clips

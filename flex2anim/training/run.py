@@ -8,6 +8,7 @@ from typing import Sequence
 import torch
 
 from flex2anim.data.dataset import collate, worker_init_fn
+from flex2anim.errors import files_label
 from flex2anim.training.config import TrainConfig
 from flex2anim.training.datasets import check_split, load_sources, training_dataset, validation_sets
 from flex2anim.training.distributed import barrier, init_distributed, shutdown_distributed
@@ -31,7 +32,7 @@ def run_training(
         clips = load_sources(data_folders, workers=1, progress=progress and context.is_main)
         if context.is_main:
             barrier(context)
-        check_split(clips, config, ", ".join(map(str, data_folders)))
+        check_split(clips, config, files_label(data_folders))
         dataset = training_dataset(clips, config, rank=context.rank)
         val_sets = validation_sets(clips, config) if context.is_main else {}
         return fit(
