@@ -20,7 +20,7 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from flex2anim.evaluation import suite
+from flex2anim.evaluation import metrics, suite
 from flex2anim.evaluation.mocap_eval import EvalConfig, load_clips, select_clip_files, setting_samples
 from flex2anim.inference import image_unit_keypoints, network_answer
 from flex2anim.model import load_model
@@ -52,7 +52,7 @@ def run(model: torch.nn.Module, sample: suite.Sample, start: str) -> tuple[suite
     result = refine(answer, image_unit_keypoints(joints, size[:, 0], size[:, 1]), size.max(-1), fps, focal, 0, options,
                     cameras=None if start == STARTS[0] else true_cameras(sample))
     won = any(note.startswith("cameras: the start from the cameras given") for note in result.notes)
-    points = result.camera_points()[:, :, list(suite._EVAL)]
+    points = result.camera_points()[:, :, list(metrics.EVAL_POINTS)]
     return suite.MethodOutput(points, answer.contacts.astype(np.float64), result.root_rotations, result.seconds, result.focal), won
 
 

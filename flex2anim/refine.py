@@ -671,7 +671,7 @@ def refine(
 def _refine(
     answer: NetworkAnswer, keypoints: np.ndarray, pixel_scale: np.ndarray, fps: float, focal: np.ndarray,
     reference: int, options: RefineOptions | None, device: torch.device | str,
-    progress: Callable[[int], None] | None, cameras: tuple[np.ndarray, np.ndarray] | None = None,
+    progress: Callable[[int], None] | None, cameras: tuple[np.ndarray, np.ndarray] | None,
 ) -> Refinement:
     """:func:`refine`'s work."""
     options = options or RefineOptions()
@@ -722,19 +722,21 @@ def _refine(
         starts = [("the 2D alone (epipolar geometry)",
                    _epipolar_cameras(uv[:, sub], weights, focal, reference, answer.bone_lengths, options.noise_px)),
                   ("the cameras given", cameras)]
+        sub_frames = len(sub_answer.reliable[0])
+        chosen = None
         for label, start_cameras in starts:
             if start_cameras is None:
                 continue
-            rot_s = np.broadcast_to(np.asarray(start_cameras[0], dtype=np.float64)[:, None], (views, len(sub_answer.reliable[0]), 3, 3))
-            pos_s = np.broadcast_to(np.asarray(start_cameras[1], dtype=np.float64)[:, None], (views, len(sub_answer.reliable[0]), 3))
+            rot_s = np.broadcast_to(np.asarray(start_cameras[0], dtype=np.float64)[:, None], (views, sub_frames, 3, 3))
+            pos_s = np.broadcast_to(np.asarray(start_cameras[1], dtype=np.float64)[:, None], (views, sub_frames, 3))
             root_rot_s, root_pos_s = _initial_world(sub_answer, rot_s, pos_s, weights.mean(-1) * sub_answer.reliable)
             other = _calibrated(_problem(uv[:, sub], weights, pixel_scale, sub_answer, root_rot_s, root_pos_s,
                                          rot_s[:, :1], pos_s[:, :1], focal, np.zeros(views, dtype=bool), fps / stride,
                                          device), options, deadline)
             if _calibration_cost(other, options) < _calibration_cost(problem, options):
-                problem = other
-                notes = tuple(n for n in notes if not n.startswith("cameras: the start from"))
-                notes += (f"cameras: the start from {label} fitted better than the network's",)
+                problem, chosen = other, label
+        if chosen is not None:
+            notes += (f"cameras: the start from {chosen} fitted better than the network's",)
         cam_rot[:] = problem.cam_rot0.double().cpu().numpy()
         cam_pos[:] = problem.cam_pos0.double().cpu().numpy()
         focal = problem.focal0.double().cpu().numpy()

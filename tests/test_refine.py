@@ -219,6 +219,7 @@ def test_given_cameras_that_fit_worse_change_nothing_and_bad_shapes_are_refused(
     with pytest.raises(ValueError, match="cameras must be"):
         refine(start, keypoints, size.max(-1), 30.0, focal, 0, options, cameras=(wrong[0][:2], wrong[1][:2]))
 
+
 #: The shipped example's BVH from the network alone (`--no-refine --device cpu`, shipped model v2),
 #: written on an AMD EPYC by the code whose output on an Intel Xeon had SHA-256 f0f23dc2... (BVH) and
 #: af8cae24... (GLB): the same code, bit for bit, gives other float32 roundings on another CPU, so the
