@@ -116,7 +116,7 @@ class BundleSettings:
     point_sigma: float
     bone_sigma: float
     focal_sigma: float
-    camera_acceleration_sigma: float = 3.0
+    camera_acceleration_sigma: float = 6.0
     free_cameras: bool = True
     free_focal: bool = True
     stages: int = 8

@@ -111,7 +111,7 @@ class RefineOptions:
     bone_sigma: float = 0.15
     acceleration_sigma: float = 6.0
     point_acceleration_sigma: float = 10.0
-    camera_acceleration_sigma: float = 3.0
+    camera_acceleration_sigma: float = 6.0
     contact_sigma: float = 0.1
     point_sigma: float = 0.005
     bad_view_ratio: float = 3.0
