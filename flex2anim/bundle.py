@@ -145,6 +145,11 @@ def _reprojection(problem: BundleProblem) -> tuple[torch.Tensor, torch.Tensor, t
     return in_cam, uv, uv - problem.uv
 
 
+def squared_errors(problem: BundleProblem) -> torch.Tensor:
+    """``(K, T, N)`` squared reprojection errors, image units squared."""
+    return (_reprojection(problem)[2] ** 2).sum(-1)
+
+
 def _rigid(problem: BundleProblem) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Per frame and pair: child-minus-parent vectors ``(T, P, 3)``, distances and bone lengths ``(T, P)``."""
     child, parent, bone = problem.pairs.unbind(-1)
@@ -328,12 +333,27 @@ def _prior_terms(problem: BundleProblem, settings: BundleSettings, layout: np.nd
     return prior.tocsr(), gradient
 
 
-def _normal_equations(problem: BundleProblem, settings: BundleSettings, robust: float) -> _System:
-    """The :class:`_System` of the problem at robust scale ``robust``."""
-    views, frames, points = problem.weight.shape
-    bones = problem.lengths.shape[0]
-    dtype, device = problem.points.dtype, problem.points.device
-    free = settings.free_cameras  # else only the points' terms are needed
+@dataclass(frozen=True)
+class _Linearised:
+    """The reprojection residuals linearised at the current values (``K`` views, ``T`` frames, ``N`` points).
+
+    Attributes:
+        in_cam: ``(K, T, N, 3)`` camera-frame points; uv, residual: ``(K, T, N, 2)`` image units.
+        weight: ``(K, T, N)`` IRLS weights over the noise variance (0 behind a camera).
+        d_proj: ``(K, T, N, 2, 3)`` d(uv)/d(camera point).
+        j_point: ``(K, T, N, 2, 3)`` d(uv)/d(world point).
+    """
+
+    in_cam: torch.Tensor
+    uv: torch.Tensor
+    residual: torch.Tensor
+    weight: torch.Tensor
+    d_proj: torch.Tensor
+    j_point: torch.Tensor
+
+
+def _linearised(problem: BundleProblem, settings: BundleSettings, robust: float) -> _Linearised:
+    """The :class:`_Linearised` reprojection of the problem at robust scale ``robust``."""
     in_cam, uv, residual = _reprojection(problem)
     # IRLS weight of Geman-McClure: rho'(e^2) = s^4 / (e^2 + s^2)^2; points behind a camera carry none.
     squared = (residual**2).sum(-1)
@@ -349,7 +369,25 @@ def _normal_equations(problem: BundleProblem, settings: BundleSettings, robust: 
     d_proj = torch.stack([torch.stack([one, zeros, -q[..., 0]], -1), torch.stack([zeros, one, -q[..., 1]], -1)], -2)
     d_proj = d_proj * (f / depth[..., None, None])  # (K, T, N, 2, 3)
     rot_t = problem.cam_rot.transpose(-1, -2)[:, :, None]
-    j_point = d_proj @ rot_t  # (K, T, N, 2, 3)
+    return _Linearised(in_cam, uv, residual, weight, d_proj, d_proj @ rot_t)
+
+
+def view_information(problem: BundleProblem, settings: BundleSettings, robust: float) -> torch.Tensor:
+    """``(T, N, 3, 3)`` what the views alone tell of each point through the current cameras: the
+    information matrix of its reprojection residuals (IRLS-weighted at ``robust``), metres^-2.  Small
+    along a direction the views hardly see (the depth of two cameras facing each other)."""
+    lin = _linearised(problem, settings, robust)
+    return ((lin.weight[..., None, None] * lin.j_point).transpose(-1, -2) @ lin.j_point).sum(0)
+
+
+def _normal_equations(problem: BundleProblem, settings: BundleSettings, robust: float) -> _System:
+    """The :class:`_System` of the problem at robust scale ``robust``."""
+    views, frames, points = problem.weight.shape
+    bones = problem.lengths.shape[0]
+    dtype, device = problem.points.dtype, problem.points.device
+    free = settings.free_cameras  # else only the points' terms are needed
+    lin = _linearised(problem, settings, robust)
+    in_cam, uv, residual, weight, d_proj, j_point = lin.in_cam, lin.uv, lin.residual, lin.weight, lin.d_proj, lin.j_point
     wj_point = weight[..., None, None] * j_point
     # Points block: per point the sum over views, placed on the diagonal of the frame's block.
     diag = (wj_point.transpose(-1, -2) @ j_point).sum(0)  # (T, N, 3, 3)

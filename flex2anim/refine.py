@@ -45,7 +45,9 @@ import numpy as np
 import torch
 from threadpoolctl import threadpool_limits
 
-from flex2anim.bundle import BundleProblem, BundleSettings, adjust, geman_mcclure, point_information, smooth_points
+from flex2anim.bundle import (
+    BundleProblem, BundleSettings, adjust, geman_mcclure, point_information, smooth_points, squared_errors, view_information,
+)
 from flex2anim.camera import cameras_to_root_tracks, project, root_tracks_to_cameras, world_to_camera
 from flex2anim.epipolar import estimate_cameras
 from flex2anim.errors import InputError
@@ -84,7 +86,10 @@ class RefineOptions:
         camera_acceleration_sigma: moving cameras' centre acceleration spread, metres / s^2 (rotation:
             the same number in radians / s^2).
         contact_sigma: foot speed spread in contact, metres / s.
-        point_sigma: spread of the fitted body's joints around the calibration stage's, metres.
+        point_sigma: spread of the fitted body's joints around the calibration stage's, metres, for a
+            joint every view sees with full confidence (less confident ones are held more loosely).
+        point_tie_gain: that tie is at most this many times what the views tell of the joint in each
+            direction (their information matrix): looser along a direction they hardly see.
         bad_view_ratio: a view whose median residual is this many times the other views' is flagged.
         max_root_deviation_deg: the result is rejected when its body, seen from some camera, is turned
             by more than this from the network's reading of that view (median over frames; the
@@ -114,6 +119,7 @@ class RefineOptions:
     camera_acceleration_sigma: float = 6.0
     contact_sigma: float = 0.1
     point_sigma: float = 0.005
+    point_tie_gain: float = 20.0
     bad_view_ratio: float = 3.0
     max_root_deviation_deg: float = 40.0
     accept_ratio: float = 0.8
@@ -291,6 +297,7 @@ class _Problem:
     focal0: torch.Tensor  # (K,)
     fps: float
     points: torch.Tensor | None = None  # (T, N, 3) input joints from the calibration stage, world
+    point_tie: torch.Tensor | None = None  # (T, N, 3, 3) the body fit's pull towards them, metres^-2
     precision: torch.Tensor | None = None  # (K,) data weight of each view in the body fit (1: the expected noise)
 
 
@@ -369,10 +376,9 @@ def _objective(params: _Parameters, problem: _Problem, options: RefineOptions, r
         prior = prior + (contact * speed2).sum() / options.contact_sigma**2
     if problem.points is not None:
         # Stay near the calibration stage's joints (a triangulation through the estimated cameras),
-        # weighted by how well each was seen.
-        seen = problem.weight.sum(0) / problem.weight.shape[0]
-        near = ((state["inputs"] - problem.points) ** 2).sum(-1)
-        prior = prior + (seen * near).sum() / options.point_sigma**2
+        # as far as the views fixed them (:func:`_point_tie`).
+        near = state["inputs"] - problem.points
+        prior = prior + torch.einsum("tni,tnij,tnj->", near, problem.point_tie, near)
     # The gauge: the world root on average where it started.
     gauge = (params.root_rot.mean(0) ** 2).sum() + (params.root_pos.mean(0) ** 2).sum()
     return (data + prior) / frames + 1e3 * gauge
@@ -431,15 +437,15 @@ def _calibrated(problem: _Problem, options: RefineOptions, deadline: float | Non
     with torch.no_grad():
         body = body_points(problem.local0, problem.bones0)
         start = (body @ problem.root_rot0.transpose(-1, -2) + problem.root_pos0[:, None])[:, list(INPUT_INDICES)]
-    cam_rot, cam_pos, focal, bones, points = _bundle_adjusted(problem, start, options, deadline, free_cameras,
-                                                              recalibrate or not free_cameras)
+    cam_rot, cam_pos, focal, bones, points, precision, tie = _bundle_adjusted(
+        problem, start, options, deadline, free_cameras, recalibrate or not free_cameras)
     with torch.no_grad():
         # The world root follows: each frame's network body aligned with the calibrated points.
         root_rot, root_pos = _align_bodies(body[:, list(INPUT_INDICES)], points, problem.weight.sum(0))
         local = _swing_to_points(problem.local0, bones, root_rot, root_pos, points)
+    global0 = torch.as_tensor(root_frame_rotations(local.double().cpu().numpy()), dtype=local.dtype, device=local.device)
     return replace(problem, cam_rot0=cam_rot, cam_pos0=cam_pos, focal0=focal, bones0=bones, root_rot0=root_rot,
-                   root_pos0=root_pos, points=points, local0=local, global0=torch.as_tensor(root_frame_rotations(local.double().cpu().numpy()),
-                                                                             dtype=local.dtype, device=local.device))
+                   root_pos0=root_pos, points=points, point_tie=tie, precision=precision, local0=local, global0=global0)
 
 
 #: Levenberg-Marquardt schedule of the calibration: robust scales, and steps per scale.
@@ -453,8 +459,9 @@ _TRIANGULATION_STEPS = 3
 def _bundle_adjusted(problem: _Problem, start: torch.Tensor, options: RefineOptions, deadline: float | None,
                      free_cameras: bool, triangulate_start: bool) -> tuple[torch.Tensor, ...]:
     """Cameras and free joints by bundle adjustment: ``(cam_rot (K, 1 or T, 3, 3), cam_pos (K, 1 or T, 3),
-    focal (K,), bones (NUM_BONES,), points (T, N, 3))`` in the problem's dtype (a pose per frame
-    where some view moves)."""
+    focal (K,), bones (NUM_BONES,), points (T, N, 3), each view's precision (K,) (:func:`_view_precision`),
+    the body fit's tie to the points (T, N, 3, 3) (:func:`_point_tie`))`` in the problem's dtype (a pose
+    per frame where some view moves)."""
     f64 = lambda x: x.detach().to(torch.float64)  # noqa: E731
     rigid = torch.tensor([(c, p, _RIGID_BONES.index(b)) for c, p, b in _RIGID_PAIRS], device=start.device)
     lengths = f64(problem.bones0[_RIGID_BONES])
@@ -489,7 +496,27 @@ def _bundle_adjusted(problem: _Problem, start: torch.Tensor, options: RefineOpti
     cam_pos = torch.where(moving[:, None, None], solved.cam_pos, solved.cam_pos[:, :1])
     if not bool(moving.any()):
         cam_rot, cam_pos = cam_rot[:, :1], cam_pos[:, :1]
-    return cam_rot.to(dtype), cam_pos.to(dtype), solved.focal.to(dtype), bones, solved.points.to(dtype)
+    # Each view's detections weighed by the noise they showed here (in the body fit too), and what
+    # the views then tell of each joint: how firmly the body fit is held to it.
+    precision = torch.as_tensor(_view_precision(squared_errors(solved).cpu().numpy(), solved.weight.cpu().numpy(), options),
+                                dtype=solved.weight.dtype, device=solved.weight.device)
+    information = view_information(replace(solved, weight=solved.weight * precision[:, None, None]), settings, options.robust_end)
+    tie = _point_tie(information, solved.weight, options)
+    return (cam_rot.to(dtype), cam_pos.to(dtype), solved.focal.to(dtype), bones, solved.points.to(dtype), precision.to(dtype),
+            tie.to(dtype))
+
+
+def _point_tie(information: torch.Tensor, weight: torch.Tensor, options: RefineOptions) -> torch.Tensor:
+    """``(T, N, 3, 3)`` how strongly the body fit is held to the calibration stage's joints, metres^-2:
+    ``c / point_sigma^2`` (``c`` the joint's mean confidence over the views) in every direction, but
+    at most ``point_tie_gain`` times what the views tell of the joint in that direction (the
+    eigenvalues of its ``(T, N, 3, 3)`` view ``information``), so that where the views leave a
+    direction open (two cameras facing each other: the depth between them), the network's body
+    decides it, not a triangulation there is no evidence for."""
+    eigenvalues, vectors = torch.linalg.eigh(information)
+    cap = (weight.mean(0) / options.point_sigma**2)[..., None]
+    eigenvalues = torch.minimum(eigenvalues.clamp_min(0.0) * options.point_tie_gain, cap)
+    return (vectors * eigenvalues[..., None, :]) @ vectors.transpose(-1, -2)
 
 
 def _triangulated(problem: _Problem) -> torch.Tensor:
@@ -1050,9 +1077,8 @@ def _fit_body(problem: _Problem, options: RefineOptions, deadline: float | None,
     """The body fitted through the calibrated cameras (bones too when ``free_bones``: one window per
     clip); the window's results as numpy arrays."""
     frames = problem.uv.shape[1]
-    # The cameras and focal lengths come from the calibration stage (or an earlier pass); each view's
-    # detections are weighed by the noise they showed there.
-    problem = replace(problem, precision=_view_precision(problem, options))
+    # The cameras and focal lengths come from the calibration stage (or an earlier pass), and each
+    # view's precision: its detections are weighed by the noise they showed there.
     params = _optimise(problem, options, deadline, free_bones=free_bones)
     with torch.no_grad():
         state = _state(params, problem)
@@ -1075,14 +1101,14 @@ def _fit_body(problem: _Problem, options: RefineOptions, deadline: float | None,
 _NOISE_FLOOR = 0.5
 
 
-def _view_precision(problem: _Problem, options: RefineOptions) -> torch.Tensor:
-    """``(K,)`` each view's data weight in the body fit: ``(noise_px / s_k)^2`` with ``s_k`` the view's
-    median reprojection error of the calibration stage's joints (image units, at least
-    :data:`_NOISE_FLOOR` ``noise_px``), so that a noisy view counts less against the priors and the
-    other views."""
-    spread = _medians_px(_point_residuals(problem), problem.weight.double().cpu().numpy(), np.ones(problem.uv.shape[0]))
+def _view_precision(squared: np.ndarray, weight: np.ndarray, options: RefineOptions) -> np.ndarray:
+    """``(K,)`` each view's data weight: ``(noise_px / s_k)^2`` with ``s_k`` the view's median
+    reprojection error (image units, at least :data:`_NOISE_FLOOR` ``noise_px``) of ``(K, T, N)``
+    ``squared`` errors where the ``(K, T, N)`` ``weight`` is positive, so that a noisy view counts less
+    against the priors and the other views."""
+    spread = _medians_px(squared, weight, np.ones(len(squared)))
     spread = np.maximum(np.nan_to_num(spread, nan=options.noise_px), _NOISE_FLOOR * options.noise_px)
-    return torch.as_tensor((options.noise_px / spread) ** 2, dtype=problem.uv.dtype, device=problem.uv.device)
+    return (options.noise_px / spread) ** 2
 
 
 def _squared_from_tracks(local: np.ndarray, bones: np.ndarray, root_rot_cam: np.ndarray, root_pos_cam: np.ndarray,

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from flex2anim.bundle import (
-    BundleProblem, BundleSettings, _normal_equations, adjust, cost, gradient, parameter_layout, smooth_points,
+    BundleProblem, BundleSettings, _normal_equations, adjust, cost, gradient, parameter_layout, smooth_points, view_information,
 )
 from flex2anim.camera import look_at, project, world_to_camera
 from flex2anim.rotations import rotvec_to_matrix
@@ -165,3 +165,26 @@ def test_bad_settings_are_refused() -> None:
         replace(SETTINGS, noise=0.0)
     with pytest.raises(ValueError, match="stage"):
         replace(SETTINGS, stages=0)
+
+
+def test_view_information_is_small_only_along_the_depth_two_facing_cameras_share() -> None:
+    # Two cameras on the z axis facing each other see a point's x and y, but hardly its z; two at a
+    # right angle see all three.
+    points = torch.zeros(1, 1, 3, dtype=torch.float64)
+
+    def information(centres: np.ndarray) -> torch.Tensor:
+        rotations = torch.as_tensor(look_at(centres, np.zeros((2, 3))))[:, None]
+        uv = project(world_to_camera(points[None], rotations, torch.as_tensor(centres)[:, None]), torch.ones(2, 1, dtype=torch.float64))
+        problem = BundleProblem(
+            uv=uv, weight=torch.ones(2, 1, 1, dtype=torch.float64), points=points, prior_points=points, cam_rot=rotations,
+            cam_pos=torch.as_tensor(centres)[:, None], focal=torch.ones(2, dtype=torch.float64), lengths=torch.ones(1, dtype=torch.float64),
+            prior_lengths=torch.ones(1, dtype=torch.float64), prior_focal=torch.ones(2, dtype=torch.float64),
+            pairs=torch.zeros(0, 3, dtype=torch.long), moving=torch.zeros(2, dtype=torch.bool),
+        )
+        return view_information(problem, SETTINGS, SETTINGS.robust_end)[0, 0]
+
+    facing = information(np.array([[0.0, 0.0, -4.0], [0.0, 0.0, 4.0]]))
+    # Each view: (f / z)^2 / noise^2 = (1 / 4)^2 / 0.005^2 = 2500 per image axis, two views.
+    np.testing.assert_allclose(torch.diagonal(facing).numpy(), [5000.0, 5000.0, 0.0], atol=1e-6)
+    square = torch.linalg.eigvalsh(information(np.array([[0.0, 0.0, -4.0], [4.0, 0.0, 0.0]]))).numpy()
+    np.testing.assert_allclose(square, [2500.0, 2500.0, 5000.0], rtol=1e-9)

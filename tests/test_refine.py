@@ -255,3 +255,18 @@ def test_no_refine_reproduces_the_output_from_before_the_refinement(tmp_path) ->
     document = pygltflib.GLTF2.load(str(glb))  # the GLB of the same motion: one keyframe per BVH frame
     times = document.accessors[document.animations[0].samplers[0].input]
     assert times.count == len(ours.frames)
+
+
+def test_the_tie_to_the_calibrated_joints_is_loose_only_where_the_views_leave_a_direction_open() -> None:
+    from flex2anim.refine import _point_tie
+
+    options = RefineOptions()
+    rotation = torch.as_tensor(Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix())
+    # One joint seen well in two directions and hardly in the third (a rotated frame), by views of
+    # mean confidence 0.5.
+    information = rotation @ torch.diag(torch.tensor([1e9, 1e9, 10.0], dtype=torch.float64)) @ rotation.T
+    weight = torch.tensor([[[1.0]], [[0.0]]], dtype=torch.float64)  # (K = 2, T = 1, N = 1)
+    tie = _point_tie(information[None, None], weight, options)[0, 0]
+    strength = 0.5 / options.point_sigma**2
+    expected = rotation @ torch.diag(torch.tensor([strength, strength, options.point_tie_gain * 10.0], dtype=torch.float64)) @ rotation.T
+    np.testing.assert_allclose(tie.numpy(), expected.numpy(), rtol=1e-6, atol=1e-6 * strength)
