@@ -7,7 +7,7 @@ side-by-side, read from the results file its script wrote (the command and date 
 it); each command is shown above its output so that anyone can rerun it.  A missing or failing
 benchmark script is reported as such instead of its figures.
 
-    python benchmarks/make_benchmarks_doc.py [--clips 2] [--views 2,4] [--quick] [--out docs/benchmarks.md]
+    python benchmarks/make_benchmarks_doc.py [--clips 8] [--views 2,4] [--quick] [--out docs/benchmarks.md]
         [--eval-dir DIR]   # reuse the report of an evaluation already run with the command shown
 """
 
@@ -118,7 +118,8 @@ EVAL_NOTES = """\
 The virtual cameras are the training sampler's, which issue 16 widened (focal lengths 0.45–1.3 in image
 units, 2–9 m, floor-level to overhead, roll up to ±45°): these figures are not comparable with pages
 generated before that change.  The refined method takes seconds per sample on this machine, so the page
-is made with 2 clips per setting and K = 2, 4.
+is made with {clips} clips per setting and K = {views}.  Pages before 2026-12-19 used 2 clips: one sample per
+setting and clip, so two samples: too few for figures a target is judged by.
 
 Each clip gives one seeded sample per setting (a window of T frames at 30 fps, a random body,
 K random virtual cameras) drawn exactly as training samples are (`flex2anim.data`); all methods
@@ -181,7 +182,7 @@ def peer_section(results: Path) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--clips", type=int, default=2, help="mocap clips of the evaluation")
+    parser.add_argument("--clips", type=int, default=8, help="mocap clips of the evaluation")
     parser.add_argument("--quick", action="store_true", help="eval --quick and short benchmark runs (a smoke test)")
     parser.add_argument("--views", default="2,4", help="view counts of the evaluation (flex2anim eval --views)")
     parser.add_argument("--eval-dir", type=Path,
@@ -217,7 +218,9 @@ def main() -> None:
         text = f"## Accuracy against the alternatives\n\n```\n{display(command).replace(tmp, 'eval-out')}\n```\n\n"
         if report.is_file():
             body = report.read_text().split("\n", 2)[2]  # drop the report's own title
-            text += f"{timing}\n\n{EVAL_NOTES}\n{body}"
+            notes = EVAL_NOTES.format(clips="2" if args.quick else args.clips, views="1, 2, 4" if args.quick and not args.views
+                                      else ", ".join((args.views or "1,2,3,4,8").split(",")))
+            text += f"{timing}\n\n{notes}\n{body}"
         else:
             text += f"The evaluation did not produce its report ({problem}).\n"
         sections.append(text.replace("## Real recording", "### Real recording"))
