@@ -377,7 +377,12 @@ def view_information(problem: BundleProblem, settings: BundleSettings, robust: f
     information matrix of its reprojection residuals (IRLS-weighted at ``robust``), metres^-2.  Small
     along a direction the views hardly see (the depth of two cameras facing each other)."""
     lin = _linearised(problem, settings, robust)
-    return ((lin.weight[..., None, None] * lin.j_point).transpose(-1, -2) @ lin.j_point).sum(0)
+    return _summed_over_views(lin.weight[..., None, None] * lin.j_point, lin.j_point)
+
+
+def _summed_over_views(weighted_jacobian: torch.Tensor, jacobian: torch.Tensor) -> torch.Tensor:
+    """``(T, N, 3, 3)`` sum over the views of ``(W J)^T J`` for ``(K, T, N, 2, 3)`` point Jacobians."""
+    return (weighted_jacobian.transpose(-1, -2) @ jacobian).sum(0)
 
 
 def _normal_equations(problem: BundleProblem, settings: BundleSettings, robust: float) -> _System:
@@ -390,7 +395,7 @@ def _normal_equations(problem: BundleProblem, settings: BundleSettings, robust: 
     in_cam, uv, residual, weight, d_proj, j_point = lin.in_cam, lin.uv, lin.residual, lin.weight, lin.d_proj, lin.j_point
     wj_point = weight[..., None, None] * j_point
     # Points block: per point the sum over views, placed on the diagonal of the frame's block.
-    diag = (wj_point.transpose(-1, -2) @ j_point).sum(0)  # (T, N, 3, 3)
+    diag = _summed_over_views(wj_point, j_point)  # (T, N, 3, 3)
     eye_n = torch.eye(points, dtype=dtype, device=device)
     hpp = torch.einsum("ab,taij->taibj", eye_n, diag)  # (T, N, 3, N, 3)
     gp = (wj_point.transpose(-1, -2) @ residual[..., None])[..., 0].sum(0)  # (T, N, 3)
