@@ -91,10 +91,11 @@ class RefineOptions:
         point_tie_gain: that tie is at most this many times what the views tell of the joint in each
             direction (their information matrix): looser along a direction they hardly see.
         bad_view_ratio: a view whose median residual is this many times the other views' is flagged.
-        max_root_deviation_deg: the result is rejected when its body, seen from some camera, is turned
-            by more than this from the network's reading of that view (median over frames; the
-            network's own error per view is 10-30 degrees): a mirror-image or depth-reversed fit can
-            explain the 2D as well as the right one.
+        max_root_deviation_deg: the result is rejected when its body, seen from the cameras, is turned
+            by more than this from the network's reading of the views (median over frames, then over
+            views; the network's own error per view is 10-30 degrees, 50 in a hard view): a mirror-image
+            or depth-reversed fit can explain the 2D as well as the right one, and turns the body away
+            from the network's reading in every view, not in one.
         accept_ratio: the result is kept only if its median reprojection error is at most this share
             of the network's own (or within ``noise_px``).
         chunk_frames: longest window optimised at once; longer clips go in overlapping windows.
@@ -873,11 +874,15 @@ def _epipolar_cameras(uv: np.ndarray, confidence: np.ndarray, focal: np.ndarray,
 
 
 def _root_deviation_deg(refined: np.ndarray, network: np.ndarray, reliable: np.ndarray) -> float:
-    """Largest over views of the median over reliable frames of the angle between ``(K, T, 3, 3)``
-    refined and network root rotations in each camera, degrees (NaN when no frame is reliable)."""
+    """Median over views of the median over reliable frames of the angle between ``(K, T, 3, 3)``
+    refined and network root rotations in each camera, degrees (NaN when no frame is reliable).
+
+    Over views the median, not the largest: the network can misread one view by 50 degrees while
+    the views agree on the right fit (an exact-2D moving rig of the benchmark), but a mirror-image
+    or depth-reversed fit is turned away from its reading in every view."""
     angle = rotation_angle_deg(refined.astype(np.float64), network.astype(np.float64))
     per_view = [np.median(angle[k][reliable[k]]) for k in range(len(angle)) if reliable[k].any()]
-    return float(np.max(per_view)) if per_view else float("nan")
+    return float(np.median(per_view)) if per_view else float("nan")
 
 
 def _calibration_cost(problem: _Problem, options: RefineOptions) -> float:

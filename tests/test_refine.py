@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 import subprocess
 import sys
 from pathlib import Path
@@ -159,6 +160,21 @@ def test_a_fit_facing_away_from_the_networks_reading_is_rejected() -> None:
     kept = refine(network, keypoints, size.max(-1), 30.0, focal, 0, RefineOptions(
         rig="static", focal_fixed=True, max_root_deviation_deg=180.0))
     assert kept.refined
+
+
+def test_one_view_the_network_misread_does_not_reject_a_fit_the_views_agree_on() -> None:
+    """The network a few degrees off everywhere and turned 60 degrees more in view 1: the fit follows
+    the views, and is kept."""
+    sample, truth, focal = _truth(7)
+    size = sample["image_size"].astype(np.float64)
+    keypoints = image_unit_keypoints(sample["keypoints_px"], size[:, 0], size[:, 1])
+    network = _perturbed(truth, np.random.default_rng(3), 4.0)
+    roots = network.root_rotations.copy()
+    roots[1] = Rotation.from_rotvec([0.0, np.radians(60.0), 0.0]).as_matrix() @ roots[1]
+    network = replace(network, root_rotations=roots)
+    result = refine(network, keypoints, size.max(-1), 30.0, focal, 0, RefineOptions(rig="static", focal_fixed=True))
+    assert result.refined, result.notes
+    assert max(_angle(a, b) for a, b in zip(result.root_rotations[1], truth.root_rotations[1])) < 2.0  # degrees
 
 
 def test_a_moving_view_is_found_and_followed() -> None:
