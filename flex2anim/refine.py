@@ -21,13 +21,14 @@ bundle adjustment in which the person is the calibration object:
 * **Stages**: the cameras are calibrated first with the body relaxed to free joints held together by
   rigid bones (Levenberg-Marquardt, :mod:`flex2anim.bundle`; a moving view has a pose per frame), from
   two starts — the network's relative cameras, and the essential matrices of the 2D alone
-  (:mod:`flex2anim.epipolar`) — keeping the one that explains the 2D better; the joints are smoothed
-  in time; ``auto`` views are let move where per-frame cameras explain them clearly better on a probe
-  window; then the body (rotations, bones, root) is fitted through the calibrated cameras by Adam.
+  (:mod:`flex2anim.epipolar`) — keeping the one that explains the 2D better (where views may move,
+  with them moving, on a probe window); the joints are smoothed in time; ``auto`` views are let move
+  where per-frame cameras explain them clearly better on the probe window; then the body (rotations,
+  bones, root) is fitted through the calibrated cameras by Adam.
 * **Robustness**: the robust scale is annealed from large to small (graduated non-convexity); a view
   whose residual stays far above the others' is flagged and down-weighted; the result is kept only if
-  it explains the 2D better than the network's own answer and its body faces each camera roughly as
-  the network read it (a mirror-image fit explains the 2D as well), else the network's answer is returned.
+  it explains the 2D better than the network's own answer and its body faces the cameras roughly as
+  the network read them (a mirror-image fit explains the 2D as well), else the network's answer is returned.
 
 World frame of the result: the reference view's camera frame as the network saw it at the start
 (x right, y down, z forward, metres); :mod:`flex2anim.world` levels it afterwards.  The refined body
@@ -716,6 +717,7 @@ def _refine(
     uv = np.nan_to_num(keypoints[..., :2])
     confidence = np.clip(np.nan_to_num(keypoints[..., 2]), 0.0, 1.0)
     focal = np.broadcast_to(np.asarray(focal, dtype=np.float64), (views,)).copy()
+    start_focal = focal.copy()
     requested = options.rigs_for(views)
     raw_px = _raw_reprojection(answer, uv, confidence, pixel_scale, focal)
     notes: tuple[str, ...] = ()
@@ -751,26 +753,32 @@ def _refine(
                    _epipolar_cameras(uv[:, sub], weights, focal, reference, answer.bone_lengths, options.noise_px)),
                   ("the cameras given", cameras)]
         sub_frames = len(sub_answer.reliable[0])
-        chosen = None
+        candidates: list[tuple[str | None, _Problem]] = [(None, problem)]
         for label, start_cameras in starts:
             if start_cameras is None:
                 continue
             rot_s = np.broadcast_to(np.asarray(start_cameras[0], dtype=np.float64)[:, None], (views, sub_frames, 3, 3))
             pos_s = np.broadcast_to(np.asarray(start_cameras[1], dtype=np.float64)[:, None], (views, sub_frames, 3))
             root_rot_s, root_pos_s = _initial_world(sub_answer, rot_s, pos_s, weights.mean(-1) * sub_answer.reliable)
-            other = _calibrated(_problem(uv[:, sub], weights, pixel_scale, sub_answer, root_rot_s, root_pos_s,
-                                         rot_s[:, :1], pos_s[:, :1], focal, np.zeros(views, dtype=bool), fps / stride,
-                                         device), options, deadline)
-            if _calibration_cost(other, options) < _calibration_cost(problem, options):
-                problem, chosen = other, label
+            candidates.append((label, _calibrated(_problem(uv[:, sub], weights, pixel_scale, sub_answer, root_rot_s,
+                                                           root_pos_s, rot_s[:, :1], pos_s[:, :1], focal,
+                                                           np.zeros(views, dtype=bool), fps / stride, device),
+                                                  options, deadline)))
+        # The static fit ranks the starts; where views may move, the fit with them moving decides (a
+        # static calibration of a moving rig can fit best from a start whose cameras are far off).
+        candidates.sort(key=lambda candidate: _calibration_cost(candidate[1], options))
+        probe = _probe(answer, uv, confidence, pixel_scale, [c[1] for c in candidates], requested, fps, options,
+                       deadline, device)
+        chosen, problem = candidates[probe.start if probe is not None else 0]
         if chosen is not None:
             notes += (f"cameras: the start from {chosen} fitted better than the network's",)
         cam_rot[:] = problem.cam_rot0.double().cpu().numpy()
         cam_pos[:] = problem.cam_pos0.double().cpu().numpy()
         focal = problem.focal0.double().cpu().numpy()
         answer = replace(answer, bone_lengths=problem.bones0.double().cpu().numpy())
-        decided, why, probed = _moving_views(answer, uv, confidence, pixel_scale, cam_rot, cam_pos, focal, requested, fps,
-                                             options, deadline, device)
+        decided, why, probed = (_moving_views(probe, answer, uv, confidence, pixel_scale, cam_rot, cam_pos, focal,
+                                              requested, fps, options, deadline, device)
+                                if probe is not None else (np.zeros(views, dtype=bool), (), None))
         moving |= decided
         notes += why
         rigs = tuple("moving" if m else "static" for m in moving)
@@ -817,12 +825,11 @@ def _refine(
         noise = options.noise_px * float(np.median(np.asarray(pixel_scale)[usable]))
         fits = refined_med <= raw_med and (refined_med <= options.accept_ratio * raw_med or refined_med <= noise)
     turned = _root_deviation_deg(root_cam_rot, answer.root_rotations, answer.reliable)
-    agrees = bool(np.isfinite(turned)) and turned <= options.max_root_deviation_deg
+    turned[flagged] = np.nan
+    doubt = _facing_doubt(turned, focal, start_focal, options)
     seconds = time.perf_counter() - start
-    if not (fits and agrees):
-        why = ("it fits the 2D not clearly better than the network's answer" if not fits else
-               f"its body faces the cameras {turned:.0f} degrees away from the network's reading of the views "
-               "(a mirror-image or depth-reversed solution?)")
+    if not fits or doubt is not None:
+        why = "it fits the 2D not clearly better than the network's answer" if not fits else doubt
         notes += (f"refinement rejected: {why}; the network's answer is used",)
         rot_t, pos_t = implied_cameras(answer, reference)
         return Refinement(
@@ -873,16 +880,43 @@ def _epipolar_cameras(uv: np.ndarray, confidence: np.ndarray, focal: np.ndarray,
     return rotations, centres
 
 
-def _root_deviation_deg(refined: np.ndarray, network: np.ndarray, reliable: np.ndarray) -> float:
-    """Median over views of the median over reliable frames of the angle between ``(K, T, 3, 3)``
-    refined and network root rotations in each camera, degrees (NaN when no frame is reliable).
-
-    Over views the median, not the largest: the network can misread one view by 50 degrees while
-    the views agree on the right fit (an exact-2D moving rig of the benchmark), but a mirror-image
-    or depth-reversed fit is turned away from its reading in every view."""
+def _root_deviation_deg(refined: np.ndarray, network: np.ndarray, reliable: np.ndarray) -> np.ndarray:
+    """``(K,)`` per view, the median over reliable frames of the angle between ``(K, T, 3, 3)``
+    refined and network root rotations in that camera, degrees (NaN where no frame is reliable)."""
     angle = rotation_angle_deg(refined.astype(np.float64), network.astype(np.float64))
-    per_view = [np.median(angle[k][reliable[k]]) for k in range(len(angle)) if reliable[k].any()]
-    return float(np.median(per_view)) if per_view else float("nan")
+    return np.array([np.median(angle[k][reliable[k]]) if reliable[k].any() else np.nan for k in range(len(angle))])
+
+
+#: A view may face the cameras further than ``max_root_deviation_deg`` from the network's reading
+#: only with its focal length within this many ``focal_prior_sigma`` of the start.
+FACING_FOCAL_SIGMAS = 2.0
+
+
+def _facing_doubt(turned: np.ndarray, focal: np.ndarray, start_focal: np.ndarray, options: RefineOptions) -> str | None:
+    """Why a refined body's facing contradicts the network's reading of the views, or ``None``.
+
+    A mirror-image or depth-reversed fit is turned away from that reading in every view: the median
+    over views of ``turned`` (``(K,)`` degrees, :func:`_root_deviation_deg`; NaN: not judged) must be
+    within ``options.max_root_deviation_deg``. One view may be turned further (the network misreads a
+    hard view by 50-75 degrees where the views agree on the right fit), but not through a focal
+    length (``(K,)`` image units) more than :data:`FACING_FOCAL_SIGMAS` prior spreads from its start:
+    a view refitted as seen from far away (or close up) trades its perspective for depth, the way a
+    wrong basin explains it.
+    """
+    limit = options.max_root_deviation_deg
+    judged = np.flatnonzero(np.isfinite(turned))
+    if judged.size == 0:
+        return "no frame of the network's answer is reliable enough to check it against"
+    middle = float(np.median(turned[judged]))
+    if middle > limit:
+        return (f"its body faces the cameras {middle:.0f} degrees away from the network's reading of the views "
+                "(a mirror-image or depth-reversed solution?)")
+    for k in judged:
+        shift = abs(float(np.log(focal[k] / start_focal[k]))) / options.focal_prior_sigma
+        if turned[k] > limit and shift > FACING_FOCAL_SIGMAS:
+            return (f"its body faces view {k} {turned[k]:.0f} degrees away from the network's reading of it, through "
+                    f"a focal length of {focal[k]:.2f} against {start_focal[k]:.2f} at the start (a wrong solution?)")
+    return None
 
 
 def _calibration_cost(problem: _Problem, options: RefineOptions) -> float:
@@ -909,18 +943,76 @@ AUTO_GAIN = 1.2
 AUTO_GAIN_MOVING_RIG = 1.05
 
 
-def _moving_views(answer: NetworkAnswer, uv: np.ndarray, confidence: np.ndarray, pixel_scale: np.ndarray,
-                  cam_rot: np.ndarray, cam_pos: np.ndarray, focal: np.ndarray, rigs: Sequence[str], fps: float,
-                  options: RefineOptions, deadline: float | None, device: torch.device
-                  ) -> tuple[np.ndarray, tuple[str, ...], _Problem | None]:
-    """Decide the ``auto`` views by forward selection on the middle :data:`PROBE_FRAMES` frames.
+@dataclass(frozen=True)
+class _Probe:
+    """The probe window's fit with every ``auto`` (and declared moving) view moving.
 
-    The probe window is calibrated with every auto view moving, and with the views found so far
-    moving and the rest static (from the static calibration ``cam_rot``, ``cam_pos``, ``focal``).
-    The view whose static median reprojection error most exceeds its moving one is let move, if by
-    more than :data:`AUTO_GAIN` times (:data:`AUTO_GAIN_MOVING_RIG` once a view moves) and a quarter
-    of the expected noise (below that both fit about exactly), and the static fit is repeated
-    without it: one moving view's misfit spreads over the others' in a joint fit.
+    Attributes:
+        window: the probe's frames.
+        start: index of the static calibration it started from (the best of those tried).
+        fit: its calibration.
+        medians: ``(K,)`` its median reprojection errors, pixels.
+    """
+
+    window: slice
+    start: int
+    fit: _Problem
+    medians: np.ndarray
+
+
+def _probe(answer: NetworkAnswer, uv: np.ndarray, confidence: np.ndarray, pixel_scale: np.ndarray,
+           statics: Sequence[_Problem], rigs: Sequence[str], fps: float, options: RefineOptions,
+           deadline: float | None, device: torch.device) -> _Probe | None:
+    """The middle :data:`PROBE_FRAMES` frames calibrated with the views that may move moving, from
+    each static calibration of ``statics`` (cameras, focal and bone lengths); the one that fits best
+    (:func:`_calibration_cost`). ``None`` when no view may move or the clip is too short."""
+    views, frames = uv.shape[:2]
+    may_move = np.array([r != "static" for r in rigs])
+    if not may_move.any() or frames < 3:
+        return None
+    begin = max(0, (frames - PROBE_FRAMES) // 2)
+    window = slice(begin, begin + PROBE_FRAMES)
+    best: _Probe | None = None
+    for index, static in enumerate(statics):
+        if any(_same_cameras(static, statics[earlier]) for earlier in range(index)):
+            continue  # the same basin as a start already probed
+        start = replace(answer, bone_lengths=static.bones0.double().cpu().numpy())
+        fit = _calibrated(_window_problem(
+            _slice_answer(start, window), uv[:, window], confidence[:, window], pixel_scale,
+            _static_track(static.cam_rot0, frames)[:, window], _static_track(static.cam_pos0, frames)[:, window],
+            static.focal0.double().cpu().numpy(), may_move, fps, device, np.ones(views)),
+            options, deadline, recalibrate=True)
+        if best is None or _calibration_cost(fit, options) < _calibration_cost(best.fit, options):
+            best = _Probe(window, index, fit, _medians_px(_point_residuals(fit), confidence[:, window], pixel_scale))
+    return best
+
+
+def _same_cameras(a: _Problem, b: _Problem, degrees: float = 1.0, focal_ratio: float = 1.02) -> bool:
+    """Whether two static calibrations found the same cameras: every view within ``degrees`` and its
+    focal length within ``focal_ratio``."""
+    turn = rotation_angle_deg(a.cam_rot0.double().cpu().numpy(), b.cam_rot0.double().cpu().numpy())
+    ratio = (a.focal0 / b.focal0).double().cpu().numpy()
+    return bool(np.all(turn <= degrees) and np.all(np.abs(np.log(ratio)) <= np.log(focal_ratio)))
+
+
+def _static_track(values: torch.Tensor, frames: int) -> np.ndarray:
+    """``(K, 1, ...)`` static camera values as ``(K, frames, ...)`` float64."""
+    array = values.double().cpu().numpy()
+    return np.broadcast_to(array, (array.shape[0], frames) + array.shape[2:]).copy()
+
+
+def _moving_views(probe: _Probe, answer: NetworkAnswer, uv: np.ndarray, confidence: np.ndarray,
+                  pixel_scale: np.ndarray, cam_rot: np.ndarray, cam_pos: np.ndarray, focal: np.ndarray,
+                  rigs: Sequence[str], fps: float, options: RefineOptions, deadline: float | None,
+                  device: torch.device) -> tuple[np.ndarray, tuple[str, ...], _Problem | None]:
+    """Decide the ``auto`` views by forward selection on the probe window.
+
+    The probe window is calibrated with every auto view moving (``probe``), and with the views found
+    so far moving and the rest static (from the static calibration ``cam_rot``, ``cam_pos``,
+    ``focal``). The view whose static median reprojection error most exceeds its moving one is let
+    move, if by more than :data:`AUTO_GAIN` times (:data:`AUTO_GAIN_MOVING_RIG` once a view moves)
+    and a quarter of the expected noise (below that both fit about exactly), and the static fit is
+    repeated without it: one moving view's misfit spreads over the others' in a joint fit.
 
     Returns:
         ``((K,) bool moving, one note per auto view, the probe's calibration with the views decided
@@ -929,11 +1021,8 @@ def _moving_views(answer: NetworkAnswer, uv: np.ndarray, confidence: np.ndarray,
     views, frames = uv.shape[:2]
     auto = np.array([r == "auto" for r in rigs])
     declared = np.array([r == "moving" for r in rigs])
-    if not auto.any() or frames < 3:
-        return np.zeros(views, dtype=bool), (), None
-    begin = max(0, (frames - PROBE_FRAMES) // 2)
-    part = slice(begin, begin + PROBE_FRAMES)
-    fits: dict[tuple[bool, ...], _Problem] = {}
+    part = probe.window
+    fits: dict[tuple[bool, ...], _Problem] = {tuple(declared | auto): probe.fit}
 
     def medians(moving: np.ndarray) -> np.ndarray:
         problem = _window_problem(_slice_answer(answer, part), uv[:, part], confidence[:, part], pixel_scale,
@@ -941,12 +1030,12 @@ def _moving_views(answer: NetworkAnswer, uv: np.ndarray, confidence: np.ndarray,
         problem = fits[tuple(moving)] = _calibrated(problem, options, deadline, recalibrate=True)
         return _medians_px(_point_residuals(problem), confidence[:, part], pixel_scale)
 
-    moving_px = medians(declared | auto)
+    moving_px = probe.medians
     floor = 0.25 * options.noise_px * np.asarray(pixel_scale, dtype=np.float64)
     moving = declared.copy()
-    static_px = medians(moving)
+    static_px = medians(moving) if auto.any() else moving_px
     reported = static_px.copy()  # each view's static fit when it was decided
-    while True:
+    while auto.any():
         gain = np.where(auto & ~moving & (static_px > floor), static_px / moving_px, 0.0)
         best = int(np.argmax(gain))
         if gain[best] <= (AUTO_GAIN_MOVING_RIG if moving.any() else AUTO_GAIN):

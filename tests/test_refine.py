@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation
 
 from flex2anim.evaluation.synthetic import synthetic_sample
 from flex2anim.inference import RunOptions, image_unit_keypoints, reconstruct_joints
-from flex2anim.refine import NetworkAnswer, RefineOptions, body_points, refine
+from flex2anim.refine import NetworkAnswer, RefineOptions, _facing_doubt, body_points, refine
 from flex2anim.rotations import rotvec_to_matrix
 from flex2anim.skeleton import INPUT_INDICES
 
@@ -175,6 +175,18 @@ def test_one_view_the_network_misread_does_not_reject_a_fit_the_views_agree_on()
     result = refine(network, keypoints, size.max(-1), 30.0, focal, 0, RefineOptions(rig="static", focal_fixed=True))
     assert result.refined, result.notes
     assert max(_angle(a, b) for a, b in zip(result.root_rotations[1], truth.root_rotations[1])) < 2.0  # degrees
+
+
+def test_one_view_may_be_turned_past_the_limit_only_through_a_focal_length_near_its_start() -> None:
+    options, start = RefineOptions(), np.ones(4)
+    turned = np.array([12.0, 50.0, 9.0, 15.0])
+    assert _facing_doubt(turned, np.array([0.8, 1.3, 1.1, 0.9]), start, options) is None
+    far = _facing_doubt(turned, np.array([0.8, 2.1, 1.1, 0.9]), start, options)
+    assert far is not None and "view 1 50 degrees" in far
+    assert _facing_doubt(np.array([12.0, 30.0, 9.0, 15.0]), np.array([0.8, 2.1, 1.1, 0.9]), start, options) is None
+    mirrored = _facing_doubt(np.array([70.0, 50.0, 60.0, 15.0]), np.ones(4), start, options)
+    assert mirrored is not None and "faces the cameras 55 degrees" in mirrored
+    assert _facing_doubt(np.array([np.nan, 50.0, 9.0, 15.0]), np.array([9.0, 1.0, 1.0, 1.0]), start, options) is None
 
 
 def test_a_moving_view_is_found_and_followed() -> None:
