@@ -718,6 +718,7 @@ def _refine(
     confidence = np.clip(np.nan_to_num(keypoints[..., 2]), 0.0, 1.0)
     focal = np.broadcast_to(np.asarray(focal, dtype=np.float64), (views,)).copy()
     start_focal = focal.copy()
+    network = answer  # what a rejected fit falls back to (``answer`` takes the calibrated bone lengths)
     requested = options.rigs_for(views)
     raw_px = _raw_reprojection(answer, uv, confidence, pixel_scale, focal)
     notes: tuple[str, ...] = ()
@@ -831,10 +832,10 @@ def _refine(
     if not fits or doubt is not None:
         why = "it fits the 2D not clearly better than the network's answer" if not fits else doubt
         notes += (f"refinement rejected: {why}; the network's answer is used",)
-        rot_t, pos_t = implied_cameras(answer, reference)
+        rot_t, pos_t = implied_cameras(network, reference)
         return Refinement(
-            answer.local_rotations, answer.bone_lengths, answer.root_rotations, answer.root_positions, rot_t, pos_t,
-            focal, rigs, raw_px, raw_px, tuple(flagged), False, seconds, notes,
+            network.local_rotations, network.bone_lengths, network.root_rotations, network.root_positions, rot_t,
+            pos_t, start_focal, rigs, raw_px, raw_px, tuple(flagged), False, seconds, notes,
         )
     return Refinement(
         out["local"].astype(np.float32), bones.astype(np.float32), root_cam_rot, root_cam_pos, out["cam_rot"],

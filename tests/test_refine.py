@@ -157,6 +157,8 @@ def test_a_fit_facing_away_from_the_networks_reading_is_rejected() -> None:
     assert not rejected.refined
     assert any("degrees away from the network's reading" in note for note in rejected.notes)
     np.testing.assert_array_equal(rejected.root_rotations, network.root_rotations)
+    np.testing.assert_array_equal(rejected.bone_lengths, network.bone_lengths)
+    np.testing.assert_array_equal(rejected.focal, focal)  # the focal lengths the network's answer assumed
     kept = refine(network, keypoints, size.max(-1), 30.0, focal, 0, RefineOptions(
         rig="static", focal_fixed=True, max_root_deviation_deg=180.0))
     assert kept.refined
