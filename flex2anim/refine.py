@@ -97,6 +97,13 @@ class RefineOptions:
             views; the network's own error per view is 10-30 degrees, 50 in a hard view): a mirror-image
             or depth-reversed fit can explain the 2D as well as the right one, and turns the body away
             from the network's reading in every view, not in one.
+        max_pose_change_mm: the result is rejected when its body's pose differs from the network's
+            by more than this (mean joint distance, each frame aligned by a similarity), or by more
+            than ``pose_change_gain`` times the network's own 2D misfit at the body where that is
+            larger: the fits that help move the pose 20-90 mm (most on real footage, where the
+            network is worst); one that moves it much further has more likely found a wrong set of
+            cameras than the right pose.
+        pose_change_gain: see ``max_pose_change_mm``.
         accept_ratio: the result is kept only if its median reprojection error is at most this share
             of the network's own (or within ``noise_px``).
         chunk_frames: longest window optimised at once; longer clips go in overlapping windows.
@@ -124,6 +131,8 @@ class RefineOptions:
     point_tie_gain: float = 20.0
     bad_view_ratio: float = 3.0
     max_root_deviation_deg: float = 40.0
+    max_pose_change_mm: float = 100.0
+    pose_change_gain: float = 1.5
     accept_ratio: float = 0.8
     chunk_frames: int = 1500
     overlap_frames: int = 60
@@ -828,6 +837,12 @@ def _refine(
     turned = _root_deviation_deg(root_cam_rot, answer.root_rotations, answer.reliable)
     turned[flagged] = np.nan
     doubt = _facing_doubt(turned, focal, start_focal, options)
+    changed = _pose_change_mm(out["local"], bones, network)
+    allowed = max(options.max_pose_change_mm,
+                  options.pose_change_gain * _network_misfit_mm(network, raw_px, start_focal, pixel_scale))
+    if doubt is None and not changed <= allowed:
+        doubt = (f"its pose differs from the network's by {changed:.0f} mm on average (each frame aligned), more "
+                 "than the network's own errors explain (a wrong solution?)")
     seconds = time.perf_counter() - start
     if not fits or doubt is not None:
         why = "it fits the 2D not clearly better than the network's answer" if not fits else doubt
@@ -886,6 +901,34 @@ def _root_deviation_deg(refined: np.ndarray, network: np.ndarray, reliable: np.n
     refined and network root rotations in that camera, degrees (NaN where no frame is reliable)."""
     angle = rotation_angle_deg(refined.astype(np.float64), network.astype(np.float64))
     return np.array([np.median(angle[k][reliable[k]]) if reliable[k].any() else np.nan for k in range(len(angle))])
+
+
+def _network_misfit_mm(network: NetworkAnswer, raw_px: np.ndarray, focal: np.ndarray, pixel_scale: np.ndarray) -> float:
+    """The network's median 2D misfit (``(K,)`` pixels, each view through its own root) as a distance
+    at the body, millimetres: pixels times the root's depth over the focal length in pixels, median
+    over views (NaN views left out; 0 when none is left)."""
+    depth = np.median(network.root_positions[..., 2], axis=1)
+    metres = raw_px * depth / (np.asarray(focal, dtype=np.float64) * np.asarray(pixel_scale, dtype=np.float64))
+    metres = metres[np.isfinite(metres) & (depth > 0)]
+    return 1000.0 * float(np.median(metres)) if metres.size else 0.0
+
+
+def _pose_change_mm(local_rotations: np.ndarray, bone_lengths: np.ndarray, network: NetworkAnswer) -> float:
+    """Mean over frames and input joints of the distance between a body (``(T, J, 3, 3)`` local
+    rotations, bone lengths in metres) and the network's, each frame aligned by a rotation, a
+    translation and a scale (Umeyama), millimetres."""
+    with torch.no_grad():
+        def joints(local: np.ndarray, bones: np.ndarray) -> torch.Tensor:
+            body = body_points(torch.as_tensor(local, dtype=torch.float64), torch.as_tensor(bones, dtype=torch.float64))
+            return body[:, list(INPUT_INDICES)]
+
+        body, reference = joints(local_rotations, bone_lengths), joints(network.local_rotations, network.bone_lengths)
+        rotation, _ = _align_bodies(body, reference, torch.ones(body.shape[:2], dtype=torch.float64))
+        turned = body @ rotation.transpose(-1, -2)
+        centred = turned - turned.mean(1, keepdim=True)
+        scale = (centred * (reference - reference.mean(1, keepdim=True))).sum((1, 2)) / (centred ** 2).sum((1, 2))
+        aligned = scale[:, None, None] * centred + reference.mean(1, keepdim=True)
+        return 1000.0 * float((aligned - reference).norm(dim=-1).mean())
 
 
 #: A view may face the cameras further than ``max_root_deviation_deg`` from the network's reading

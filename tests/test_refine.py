@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation
 
 from flex2anim.evaluation.synthetic import synthetic_sample
 from flex2anim.inference import RunOptions, image_unit_keypoints, reconstruct_joints
-from flex2anim.refine import NetworkAnswer, RefineOptions, _facing_doubt, body_points, refine
+from flex2anim.refine import NetworkAnswer, RefineOptions, _facing_doubt, _pose_change_mm, body_points, refine
 from flex2anim.rotations import rotvec_to_matrix
 from flex2anim.skeleton import INPUT_INDICES
 
@@ -189,6 +189,20 @@ def test_one_view_may_be_turned_past_the_limit_only_through_a_focal_length_near_
     mirrored = _facing_doubt(np.array([70.0, 50.0, 60.0, 15.0]), np.ones(4), start, options)
     assert mirrored is not None and "faces the cameras 55 degrees" in mirrored
     assert _facing_doubt(np.array([np.nan, 50.0, 9.0, 15.0]), np.array([9.0, 1.0, 1.0, 1.0]), start, options) is None
+
+
+def test_the_pose_change_ignores_scale_and_facing_and_rejects_a_fit_far_from_the_network() -> None:
+    sample, truth, focal = _truth(7)
+    turned = truth.local_rotations.copy()
+    turned[:, 0] = Rotation.from_rotvec([0.0, 1.0, 0.0]).as_matrix()  # the root's rotation is no part of the pose
+    assert _pose_change_mm(turned, 1.1 * truth.bone_lengths, truth) < 1e-6
+    network = _perturbed(truth, np.random.default_rng(3), 10.0)
+    assert 5.0 < _pose_change_mm(truth.local_rotations, truth.bone_lengths, network) < 100.0
+    size = sample["image_size"].astype(np.float64)
+    keypoints = image_unit_keypoints(sample["keypoints_px"], size[:, 0], size[:, 1])
+    strict = refine(network, keypoints, size.max(-1), 30.0, focal, 0,
+                    RefineOptions(rig="static", focal_fixed=True, max_pose_change_mm=2.0, pose_change_gain=0.0))
+    assert not strict.refined and any("its pose differs from the network's" in note for note in strict.notes)
 
 
 def test_a_moving_view_is_found_and_followed() -> None:
