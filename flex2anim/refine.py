@@ -777,18 +777,30 @@ def _refine(
         # The static fit ranks the starts; where views may move, the fit with them moving decides (a
         # static calibration of a moving rig can fit best from a start whose cameras are far off).
         candidates.sort(key=lambda candidate: _calibration_cost(candidate[1], options))
-        probe = _probe(answer, uv, confidence, pixel_scale, [c[1] for c in candidates], requested, fps, options,
-                       deadline, device)
-        chosen, problem = candidates[probe.start if probe is not None else 0]
+        probes = _probes(answer, uv, confidence, pixel_scale, [c[1] for c in candidates], requested, fps, options,
+                         deadline, device)
+
+        def adopt(index: int) -> tuple[str | None, _Problem, np.ndarray, NetworkAnswer]:
+            """Start ``index``'s static cameras into ``cam_rot``, ``cam_pos``: its label, calibration,
+            focal lengths and answer (with its bone lengths)."""
+            label, calibration = candidates[index]
+            cam_rot[:] = calibration.cam_rot0.double().cpu().numpy()
+            cam_pos[:] = calibration.cam_pos0.double().cpu().numpy()
+            bones = calibration.bones0.double().cpu().numpy()
+            return label, calibration, calibration.focal0.double().cpu().numpy(), replace(network, bone_lengths=bones)
+
+        chosen, problem, focal, answer = adopt(0)
+        decided, why, probed = np.zeros(views, dtype=bool), (), None
+        # The start whose moving fit explains the probe best, unless the views all come out static
+        # from it: then the static fit's ranking holds (the moving fit can prefer a worse static basin).
+        for probe in probes[:1] + [p for p in probes[1:] if p.start == 0]:
+            chosen, problem, focal, answer = adopt(probe.start)
+            decided, why, probed = _moving_views(probe, answer, uv, confidence, pixel_scale, cam_rot, cam_pos, focal,
+                                                 requested, fps, options, deadline, device)
+            if (decided | moving).any():
+                break
         if chosen is not None:
             notes += (f"cameras: the start from {chosen} fitted better than the network's",)
-        cam_rot[:] = problem.cam_rot0.double().cpu().numpy()
-        cam_pos[:] = problem.cam_pos0.double().cpu().numpy()
-        focal = problem.focal0.double().cpu().numpy()
-        answer = replace(answer, bone_lengths=problem.bones0.double().cpu().numpy())
-        decided, why, probed = (_moving_views(probe, answer, uv, confidence, pixel_scale, cam_rot, cam_pos, focal,
-                                              requested, fps, options, deadline, device)
-                                if probe is not None else (np.zeros(views, dtype=bool), (), None))
         moving |= decided
         notes += why
         rigs = tuple("moving" if m else "static" for m in moving)
@@ -1004,19 +1016,20 @@ class _Probe:
     medians: np.ndarray
 
 
-def _probe(answer: NetworkAnswer, uv: np.ndarray, confidence: np.ndarray, pixel_scale: np.ndarray,
-           statics: Sequence[_Problem], rigs: Sequence[str], fps: float, options: RefineOptions,
-           deadline: float | None, device: torch.device) -> _Probe | None:
+def _probes(answer: NetworkAnswer, uv: np.ndarray, confidence: np.ndarray, pixel_scale: np.ndarray,
+            statics: Sequence[_Problem], rigs: Sequence[str], fps: float, options: RefineOptions,
+            deadline: float | None, device: torch.device) -> list[_Probe]:
     """The middle :data:`PROBE_FRAMES` frames calibrated with the views that may move moving, from
-    each static calibration of ``statics`` (cameras, focal and bone lengths); the one that fits best
-    (:func:`_calibration_cost`). ``None`` when no view may move or the clip is too short."""
+    each static calibration of ``statics`` (cameras, focal and bone lengths; one that found the same
+    cameras as an earlier one is skipped), best fit first (:func:`_calibration_cost`). Empty when
+    no view may move or the clip is too short."""
     views, frames = uv.shape[:2]
     may_move = np.array([r != "static" for r in rigs])
     if not may_move.any() or frames < 3:
-        return None
+        return []
     begin = max(0, (frames - PROBE_FRAMES) // 2)
     window = slice(begin, begin + PROBE_FRAMES)
-    best: _Probe | None = None
+    found = []
     for index, static in enumerate(statics):
         if any(_same_cameras(static, statics[earlier]) for earlier in range(index)):
             continue  # the same basin as a start already probed
@@ -1026,9 +1039,8 @@ def _probe(answer: NetworkAnswer, uv: np.ndarray, confidence: np.ndarray, pixel_
             _static_track(static.cam_rot0, frames)[:, window], _static_track(static.cam_pos0, frames)[:, window],
             static.focal0.double().cpu().numpy(), may_move, fps, device, np.ones(views)),
             options, deadline, recalibrate=True)
-        if best is None or _calibration_cost(fit, options) < _calibration_cost(best.fit, options):
-            best = _Probe(window, index, fit, _medians_px(_point_residuals(fit), confidence[:, window], pixel_scale))
-    return best
+        found.append(_Probe(window, index, fit, _medians_px(_point_residuals(fit), confidence[:, window], pixel_scale)))
+    return sorted(found, key=lambda probe: _calibration_cost(probe.fit, options))
 
 
 def _same_cameras(a: _Problem, b: _Problem, degrees: float = 1.0, focal_ratio: float = 1.02) -> bool:
