@@ -925,10 +925,18 @@ def _network_misfit_mm(network: NetworkAnswer, raw_px: np.ndarray, focal: np.nda
     return 1000.0 * float(np.median(metres)) if metres.size else 0.0
 
 
+#: :func:`_pose_change_mm` compares at most this many frames.
+POSE_CHANGE_FRAMES = 2000
+
+
 def _pose_change_mm(local_rotations: np.ndarray, bone_lengths: np.ndarray, network: NetworkAnswer) -> float:
     """Mean over frames and input joints of the distance between a body (``(T, J, 3, 3)`` local
     rotations, bone lengths in metres) and the network's, each frame aligned by a rotation, a
-    translation and a scale (Umeyama), millimetres."""
+    translation and a scale (Umeyama), millimetres; over at most :data:`POSE_CHANGE_FRAMES` frames
+    spread over the clip (bounded memory on long clips)."""
+    stride = max(1, -(-len(local_rotations) // POSE_CHANGE_FRAMES))
+    local_rotations = local_rotations[::stride]
+    network = _slice_answer(network, slice(0, None, stride))
     with torch.no_grad():
         def joints(local: np.ndarray, bones: np.ndarray) -> torch.Tensor:
             body = body_points(torch.as_tensor(local, dtype=torch.float64), torch.as_tensor(bones, dtype=torch.float64))
