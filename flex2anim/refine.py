@@ -53,7 +53,7 @@ from flex2anim.camera import cameras_to_root_tracks, project, root_tracks_to_cam
 from flex2anim.epipolar import estimate_cameras
 from flex2anim.errors import InputError
 from flex2anim.kinematics import end_site_positions, forward_kinematics, global_rotations_to_positions
-from flex2anim.rotations import rotation_angle_deg, rotation_between, rotvec_to_matrix
+from flex2anim.rotations import procrustes_align, rotation_angle_deg, rotation_between, rotvec_to_matrix
 from flex2anim.triangulation import projection_matrices, triangulate
 from flex2anim.skeleton import (
     BONE_NAMES, END_SITE_PARENTS, FOOT_JOINTS, INPUT_INDICES, INPUT_POINTS, JOINT_NAMES, NUM_BONES, NUM_JOINTS, PARENTS,
@@ -846,7 +846,7 @@ def _refine(
         refined_med, raw_med = float(np.median(refined_px[usable])), float(np.median(raw_px[usable]))
         noise = options.noise_px * float(np.median(np.asarray(pixel_scale)[usable]))
         fits = refined_med <= raw_med and (refined_med <= options.accept_ratio * raw_med or refined_med <= noise)
-    turned = _root_deviation_deg(root_cam_rot, answer.root_rotations, answer.reliable)
+    turned = _root_deviation_deg(root_cam_rot, network.root_rotations, network.reliable)
     turned[flagged] = np.nan
     doubt = _facing_doubt(turned, focal, start_focal, options)
     changed = _pose_change_mm(out["local"], bones, network)
@@ -942,13 +942,8 @@ def _pose_change_mm(local_rotations: np.ndarray, bone_lengths: np.ndarray, netwo
             body = body_points(torch.as_tensor(local, dtype=torch.float64), torch.as_tensor(bones, dtype=torch.float64))
             return body[:, list(INPUT_INDICES)]
 
-        body, reference = joints(local_rotations, bone_lengths), joints(network.local_rotations, network.bone_lengths)
-        rotation, _ = _align_bodies(body, reference, torch.ones(body.shape[:2], dtype=torch.float64))
-        turned = body @ rotation.transpose(-1, -2)
-        centred = turned - turned.mean(1, keepdim=True)
-        scale = (centred * (reference - reference.mean(1, keepdim=True))).sum((1, 2)) / (centred ** 2).sum((1, 2))
-        aligned = scale[:, None, None] * centred + reference.mean(1, keepdim=True)
-        return 1000.0 * float((aligned - reference).norm(dim=-1).mean())
+        body, reference = joints(local_rotations, bone_lengths).numpy(), joints(network.local_rotations, network.bone_lengths).numpy()
+    return 1000.0 * float(np.linalg.norm(procrustes_align(body, reference) - reference, axis=-1).mean())
 
 
 #: A view may face the cameras further than ``max_root_deviation_deg`` from the network's reading
@@ -1013,7 +1008,7 @@ class _Probe:
 
     Attributes:
         window: the probe's frames.
-        start: index of the static calibration it started from (the best of those tried).
+        start: index of the static calibration it started from.
         fit: its calibration.
         medians: ``(K,)`` its median reprojection errors, pixels.
     """

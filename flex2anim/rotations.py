@@ -327,3 +327,38 @@ def rotation_angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     cos = (np.trace(rel, axis1=-2, axis2=-1) - 1.0) / 2.0
     skew = np.stack([rel[..., 2, 1] - rel[..., 1, 2], rel[..., 0, 2] - rel[..., 2, 0], rel[..., 1, 0] - rel[..., 0, 1]], -1)
     return np.degrees(np.arctan2(np.linalg.norm(skew, axis=-1) / 2.0, cos))
+
+
+def procrustes_align(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """Similarity transform (scale, rotation, translation) of each ``pred`` pose onto ``gt``.
+
+    Least squares over the finite points of each pose (Umeyama).  Reflections are excluded.
+
+    Args:
+        pred, gt: ``(..., P, 3)``; the alignment is per leading index (per frame).
+
+    Returns:
+        ``(..., P, 3)`` aligned ``pred`` (NaN where a point of ``pred`` or ``gt`` is missing).
+    """
+    pred, gt = np.asarray(pred, dtype=np.float64), np.asarray(gt, dtype=np.float64)
+    if pred.shape != gt.shape or pred.ndim < 2 or pred.shape[-1] != 3:
+        raise ValueError(f"pred and gt must both be (..., P, 3), got {pred.shape} and {gt.shape}")
+    valid = np.all(np.isfinite(pred) & np.isfinite(gt), axis=-1, keepdims=True)
+    weight = valid.astype(np.float64)
+    count = np.maximum(weight.sum(-2, keepdims=True), 1.0)
+    p = np.where(valid, pred, 0.0)
+    g = np.where(valid, gt, 0.0)
+    mu_p = (p * weight).sum(-2, keepdims=True) / count
+    mu_g = (g * weight).sum(-2, keepdims=True) / count
+    pc = (p - mu_p) * weight
+    gc = (g - mu_g) * weight
+    cov = np.swapaxes(gc, -1, -2) @ pc  # (..., 3, 3): sum g p^T
+    u, s, vt = np.linalg.svd(cov)
+    sign = np.sign(np.linalg.det(u @ vt))
+    d = np.ones_like(s)
+    d[..., 2] = sign
+    rot = (u * d[..., None, :]) @ vt
+    var_p = (pc**2).sum((-1, -2))
+    scale = (s * d).sum(-1) / np.maximum(var_p, 1e-18)
+    aligned = scale[..., None, None] * (pc @ np.swapaxes(rot, -1, -2)) + mu_g
+    return np.where(valid, aligned, np.nan)

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from flex2anim.rotations import rotation_angle_deg
+from flex2anim.rotations import procrustes_align, rotation_angle_deg
 from flex2anim.skeleton import INPUT_INDICES, INPUT_JOINT_NAMES
 
 #: Points evaluated, as indices into ``skeleton.POINT_NAMES`` (H36M 17, then the big toes).
@@ -78,39 +78,6 @@ def mpjpe(pred: np.ndarray, gt: np.ndarray, root: int | None = ROOT) -> float:
     if root is not None:
         pred, gt = root_relative(pred, root), root_relative(gt, root)
     return _mean_norm(pred - gt) * _MM
-
-
-def procrustes_align(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
-    """Similarity transform (scale, rotation, translation) of each ``pred`` pose onto ``gt``.
-
-    Least squares over the finite points of each pose (Umeyama).  Reflections are excluded.
-
-    Args:
-        pred, gt: ``(..., P, 3)``; the alignment is per leading index (per frame).
-
-    Returns:
-        ``(..., P, 3)`` aligned ``pred`` (NaN where a point of ``pred`` or ``gt`` is missing).
-    """
-    pred, gt = _check_points(pred, gt)
-    valid = np.all(np.isfinite(pred) & np.isfinite(gt), axis=-1, keepdims=True)
-    weight = valid.astype(np.float64)
-    count = np.maximum(weight.sum(-2, keepdims=True), 1.0)
-    p = np.where(valid, pred, 0.0)
-    g = np.where(valid, gt, 0.0)
-    mu_p = (p * weight).sum(-2, keepdims=True) / count
-    mu_g = (g * weight).sum(-2, keepdims=True) / count
-    pc = (p - mu_p) * weight
-    gc = (g - mu_g) * weight
-    cov = np.swapaxes(gc, -1, -2) @ pc  # (..., 3, 3): sum g p^T
-    u, s, vt = np.linalg.svd(cov)
-    sign = np.sign(np.linalg.det(u @ vt))
-    d = np.ones_like(s)
-    d[..., 2] = sign
-    rot = (u * d[..., None, :]) @ vt
-    var_p = (pc**2).sum((-1, -2))
-    scale = (s * d).sum(-1) / np.maximum(var_p, 1e-18)
-    aligned = scale[..., None, None] * (pc @ np.swapaxes(rot, -1, -2)) + mu_g
-    return np.where(valid, aligned, np.nan)
 
 
 def pa_mpjpe(pred: np.ndarray, gt: np.ndarray) -> float:
