@@ -15,7 +15,7 @@ focal length in image units); with the 2D pelvis ``(u, v)`` in image units the r
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING, Callable, Sequence
+from typing import TYPE_CHECKING, Callable, Sequence, TypeVar
 
 import numpy as np
 import torch
@@ -25,7 +25,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from flex2anim.cleanup import CleanupOptions, contact_labels, lift_above_floor, remove_foot_skate, smooth_motion_rotations
 from flex2anim.errors import InputError
 from flex2anim.floor import sole_heights
-from flex2anim.kinematics import skeleton_points_chunked
+from flex2anim.kinematics import rest_height, skeleton_points_chunked
 from flex2anim.motion import CameraTracks, Motion
 from flex2anim.normalize import CENTRE_CHANNELS, DEFAULT_FOCAL, model_inputs, pixels_to_image_units
 from flex2anim.refine import NetworkAnswer, Refinement, RefineOptions, refine
@@ -55,6 +55,8 @@ MIN_RELIABLE_JOINTS = 6
 MAX_DEPTH_RATIO = 2.0
 #: Refinement needs this many views (one view gives no multi-view evidence to refine with).
 MIN_REFINE_VIEWS = 2
+#: Accepted range of a given body height, metres (a value outside it is a unit mistake).
+MIN_BODY_HEIGHT, MAX_BODY_HEIGHT = 0.5, 2.8
 _HIP_INPUTS = (INPUT_JOINT_NAMES.index("left_hip"), INPUT_JOINT_NAMES.index("right_hip"))
 
 
@@ -89,6 +91,10 @@ class RunOptions:
         root_motion: ``"world"`` or ``"in-place"`` (horizontal root translation removed).
         cleanup: the clean-up steps.
         refine: the multi-view refinement (:mod:`flex2anim.refine`), ``None`` = the network's raw answer.
+        body_height: the person's standing height in metres (the T-pose's, toes to head top): the whole
+            reconstruction (skeleton, root tracks, cameras) is scaled to it; ``None`` keeps the
+            network's estimate.  Uncalibrated cameras cannot measure absolute size (a person twice
+            as large twice as far away looks the same), so only this fixes it.
     """
 
     focal: float | tuple[float, ...] = DEFAULT_FOCAL
@@ -96,8 +102,11 @@ class RunOptions:
     root_motion: str = "world"
     cleanup: CleanupOptions = field(default_factory=CleanupOptions)
     refine: RefineOptions | None = field(default_factory=RefineOptions)
+    body_height: float | None = None
 
     def __post_init__(self) -> None:
+        if self.body_height is not None and not MIN_BODY_HEIGHT <= self.body_height <= MAX_BODY_HEIGHT:
+            raise InputError(f"body height must be between {MIN_BODY_HEIGHT} and {MAX_BODY_HEIGHT} metres, got {self.body_height}")
         focal = np.asarray(self.focal, dtype=np.float64)
         if focal.ndim > 1 or focal.size == 0 or not (np.all(np.isfinite(focal)) and np.all(focal > 0)):
             raise InputError(f"focal length must be positive (one, or one per view), got {self.focal}")
@@ -366,6 +375,18 @@ def network_answer(
     )
 
 
+_Scalable = TypeVar("_Scalable", NetworkAnswer, Refinement)
+
+
+def scaled(answer: _Scalable, scale: float) -> _Scalable:
+    """``answer`` with every length times ``scale``: bone lengths, root positions and (a refinement's)
+    camera positions; rotations and focal lengths unchanged, so every view's 2D projection is too."""
+    changes = {"bone_lengths": answer.bone_lengths * scale, "root_positions": answer.root_positions * scale}
+    if isinstance(answer, Refinement):
+        changes["camera_positions"] = answer.camera_positions * scale
+    return replace(answer, **changes)
+
+
 def image_unit_keypoints(joints: np.ndarray, widths: np.ndarray, heights: np.ndarray) -> np.ndarray:
     """``(K, T, N, 3)`` pixel keypoints as image units ``(u, v)`` and confidence (refinement's input)."""
     joints = np.asarray(joints, dtype=np.float64)
@@ -479,6 +500,9 @@ def reconstruct_joints(
         )
         answer = replace(answer, local_rotations=refinement.local_rotations, bone_lengths=refinement.bone_lengths,
                          root_rotations=refinement.root_rotations, root_positions=refinement.root_positions)
+    if options.body_height is not None:
+        scale = options.body_height / rest_height(Skeleton.from_bone_lengths(answer.bone_lengths.astype(np.float64)))
+        answer, refinement = scaled(answer, scale), None if refinement is None else scaled(refinement, scale)
     return answer_to_motion(answer, tuple(view_names), fps, reference, options, refinement)
 
 

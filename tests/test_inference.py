@@ -16,11 +16,13 @@ from flex2anim.inference import (
     reconstruct_joints,
     reliable_frames,
     resolve_device,
+    scaled,
 )
-from flex2anim.kinematics import rest_positions
+from flex2anim.kinematics import rest_height, rest_positions
 from flex2anim.motion import camera_poses
 from flex2anim.normalize import model_inputs, pixels_to_image_units
-from flex2anim.skeleton import FOOT_JOINTS, INPUT_INDICES, Skeleton
+from flex2anim.refine import Refinement
+from flex2anim.skeleton import DEFAULT_BONE_LENGTHS, FOOT_JOINTS, INPUT_INDICES, NUM_JOINTS, Skeleton
 
 WIDTH, HEIGHT, FOCAL_PX = 1080.0, 1920.0, 1500.0
 
@@ -114,7 +116,45 @@ def test_reconstruction_has_world_frame_cameras_and_contacts() -> None:
     np.testing.assert_allclose(rotations[0], np.broadcast_to(rotations[0, 0], rotations[0].shape), atol=1e-6)
 
 
+def test_body_height_scales_every_length_and_keeps_the_projections() -> None:
+    joints = _projected_joints(2, 30)
+    sizes = np.full(2, WIDTH), np.full(2, HEIGHT)
+    focal = FOCAL_PX / max(WIDTH, HEIGHT)
+    own, tall = (reconstruct_joints(StandInFlex(), joints, *sizes, ("a", "b"), 30.0,
+                                    RunOptions(focal=focal, refine=None, body_height=height)).motion
+                 for height in (None, 1.93))
+    assert rest_height(tall.skeleton) == pytest.approx(1.93)
+    scale = 1.93 / rest_height(own.skeleton)
+    assert abs(scale - 1.0) > 0.05  # the stand-in's body is not 1.93 m tall: the check can fail
+    np.testing.assert_allclose(tall.skeleton.offsets, own.skeleton.offsets * scale, atol=1e-9)
+    np.testing.assert_allclose(tall.cameras.root_positions, own.cameras.root_positions * scale, atol=1e-9)
+    np.testing.assert_allclose(tall.rotations, own.rotations, atol=1e-9)
+    # Each view sees the same image: camera-frame points scale about the camera centre.
+    before, after = own.cameras.root_positions, tall.cameras.root_positions
+    np.testing.assert_allclose(after[..., :2] / after[..., 2:], before[..., :2] / before[..., 2:], atol=1e-9)
+
+
+def test_scaling_a_refinement_keeps_its_reprojection() -> None:
+    rng = np.random.default_rng(0)
+    views, frames = 2, 5
+    rotations = Rotation.random(views * frames, random_state=1).as_matrix().reshape(views, frames, 3, 3)
+    refinement = Refinement(
+        local_rotations=np.broadcast_to(np.eye(3), (frames, NUM_JOINTS, 3, 3)).copy(),
+        bone_lengths=DEFAULT_BONE_LENGTHS.copy(), root_rotations=rotations,
+        root_positions=rng.normal(size=(views, frames, 3)) + [0.0, 0.0, 5.0], camera_rotations=rotations,
+        camera_positions=rng.normal(size=(views, frames, 3)), focal=np.ones(views), rig=("static", "moving"),
+        reprojection_px=np.ones(views), raw_reprojection_px=np.ones(views), flagged=(), refined=True, seconds=0.0,
+    )
+    bigger = scaled(refinement, 1.2)
+    np.testing.assert_allclose(bigger.camera_positions, refinement.camera_positions * 1.2)
+    before, after = refinement.camera_points(), bigger.camera_points()
+    np.testing.assert_allclose(after, before * 1.2, atol=1e-9)
+    np.testing.assert_allclose(after[..., :2] / after[..., 2:], before[..., :2] / before[..., 2:], atol=1e-9)
+
+
 def test_options_and_devices_are_checked() -> None:
+    with pytest.raises(InputError, match="body height"):
+        RunOptions(body_height=175.0)
     with pytest.raises(InputError):
         RunOptions(focal=-1.0)
     with pytest.raises(InputError):

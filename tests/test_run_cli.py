@@ -108,7 +108,7 @@ def test_many_clips_into_a_folder(tmp_path: Path, standin: None, capsys: pytest.
 @pytest.mark.parametrize(
     "problem",
     ["malformed", "nan", "mismatched", "empty_folder", "output_extension", "reference_view", "too_many_views", "focal",
-     "swap_fix"],
+     "swap_fix", "body_height"],
 )
 def test_bad_inputs_exit_2_and_write_nothing(tmp_path: Path, standin: None, capsys: pytest.CaptureFixture, problem: str) -> None:
     good = _write(tmp_path / "good.json", _clip_json(20))
@@ -131,7 +131,7 @@ def test_bad_inputs_exit_2_and_write_nothing(tmp_path: Path, standin: None, caps
     else:
         bad = good
         extra = {"reference_view": ["--reference-view", "top"], "focal": ["--focal", "1,2,3"],
-                 "swap_fix": ["--no-swap-fix"]}.get(problem, [])
+                 "swap_fix": ["--no-swap-fix"], "body_height": ["--body-height", "178"]}.get(problem, [])
     out = tmp_path / "out"
     if problem == "output_extension":
         args = [str(good), "-o", str(out / "x.bvh"), "-o", str(out / "x.fbx")]
@@ -142,7 +142,7 @@ def test_bad_inputs_exit_2_and_write_nothing(tmp_path: Path, standin: None, caps
     assert code == 2
     assert stderr.startswith("flex2anim: error: ") and len(stderr.strip().splitlines()) == 1
     expected = {"reference_view": "reference view", "focal": "focal", "output_extension": ".fbx", "too_many_views": "9 views",
-                "swap_fix": "--no-swap-fix is for videos"}
+                "swap_fix": "--no-swap-fix is for videos", "body_height": "body height must be between 0.5 and 2.8 metres"}
     assert expected.get(problem, "") in stderr
     assert not out.exists()
     assert stdout == ""

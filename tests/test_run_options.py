@@ -16,7 +16,7 @@ from exporters.bvh import read_bvh
 from exporters.npz import read_motion_file
 from flex2anim.camera import look_at, world_to_camera
 from flex2anim.cli import main
-from flex2anim.kinematics import rest_positions
+from flex2anim.kinematics import rest_height, rest_positions
 from flex2anim.motion import Motion, camera_poses
 from flex2anim.rotations import quat_to_matrix
 from flex2anim.skeleton import FOOT_JOINTS, H36M_INDICES, Skeleton
@@ -112,6 +112,13 @@ def test_units_cm_scales_lengths_not_angles(run) -> None:
     assert (metres.units, centimetres.units) == ("m", "cm")
     np.testing.assert_allclose(centimetres.global_positions(), metres.global_positions(), atol=1e-5)
     np.testing.assert_allclose(centimetres.local_rotations(), metres.local_rotations(), atol=1e-5)
+
+
+def test_body_height_sets_the_skeletons_height(run) -> None:
+    own, given = _motion(run()), _motion(run("--body-height", "1.62"))
+    assert abs(rest_height(own.skeleton) - 1.62) > 0.05
+    assert rest_height(given.skeleton) == pytest.approx(1.62)
+    np.testing.assert_allclose(given.rotations, own.rotations, atol=1e-6)
 
 
 def test_root_motion_in_place_keeps_only_the_height(run) -> None:

@@ -324,6 +324,8 @@ def write_outputs(
 @click.option("--view-names", help="Comma-separated new view names, one per view (e.g. the same file given twice).")
 @click.option("--sequence", help="Which video's frames to read where a folder or file holds several (see the error listing them).")
 @click.option("--focal", help="Focal length in image units (f_px / max(w, h)), one or one per view comma-separated; default 1.0.")
+@click.option("--body-height", type=float, metavar="METRES",
+              help="The person's standing height: scales the whole result to it (cameras cannot measure absolute size); default: the network's estimate.")
 @click.option("--reference-view", help="View (name or index) that defines the world frame; default: the most confident.")
 @click.option("--root-motion", type=click.Choice(["world", "in-place"]), default="world", show_default=True,
               help="in-place removes the horizontal root translation.")
@@ -345,7 +347,8 @@ def write_outputs(
 @click.option("--keypoints-out", type=click.Path(path_type=Path), help="Also write the (synchronised) 2D keypoints as project JSON.")
 def run(inputs: tuple[Path, ...], outputs: tuple[Path, ...], out_dir: Path | None, formats: str | None,
         model_path: Path | None, device: str, units: str, fps: float | None, layout: str | None, width: int | None,
-        height: int | None, view_names: str | None, sequence: str | None, focal: str | None, reference_view: str | None, root_motion: str, per_camera: bool,
+        height: int | None, view_names: str | None, sequence: str | None, focal: str | None,
+        body_height: float | None, reference_view: str | None, root_motion: str, per_camera: bool,
         no_contact_smoothing: bool, no_foot_lock: bool, no_floor: bool, smooth_rotations: float,
         no_refine: bool, rig: str, refine_iterations: int | None, refine_time: float | None,
         preview: Path | None, sync_mode: str | None, no_swap_fix: bool, keypoints_out: Path | None) -> None:
@@ -380,6 +383,7 @@ def run(inputs: tuple[Path, ...], outputs: tuple[Path, ...], out_dir: Path | Non
         refine=refine_options,
         focal=DEFAULT_FOCAL if focal is None else parse_focal(focal),
         reference_view=reference_view,
+        body_height=body_height,
         root_motion=root_motion,
         cleanup=CleanupOptions(
             contact_smoothing=not no_contact_smoothing, foot_lock=not no_foot_lock, floor=not no_floor,
