@@ -44,6 +44,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 import torch
+from scipy.ndimage import median_filter
 from threadpoolctl import threadpool_limits
 
 from flex2anim.bundle import (
@@ -54,7 +55,7 @@ from flex2anim.epipolar import estimate_cameras
 from flex2anim.errors import InputError
 from flex2anim.kinematics import end_site_positions, forward_kinematics, global_rotations_to_positions
 from flex2anim.rotations import procrustes_align, rotation_angle_deg, rotation_between, rotvec_to_matrix
-from flex2anim.triangulation import projection_matrices, triangulate
+from flex2anim.triangulation import consensus_triangulation, projection_matrices, reprojection_errors, triangulate
 from flex2anim.skeleton import (
     BONE_NAMES, END_SITE_PARENTS, FOOT_JOINTS, INPUT_INDICES, INPUT_POINTS, JOINT_NAMES, NUM_BONES, NUM_JOINTS, PARENTS,
     POINT_NAMES, bone_lengths_to_offsets,
@@ -495,6 +496,7 @@ def _bundle_adjusted(problem: _Problem, start: torch.Tensor, options: RefineOpti
         iterations=_BUNDLE_STEPS if free_cameras else _TRIANGULATION_STEPS,
     )
     solved = adjust(bundle, settings, deadline)
+    solved = replace(solved, points=_agreed_points(solved, options))
     # The joints smoothed in time, each frame weighted by how well the views fix it.
     information = point_information(solved, settings, options.robust_end).cpu().numpy()
     smoothed = smooth_points(solved.points.cpu().numpy(), information, problem.fps, options.point_acceleration_sigma)
@@ -515,6 +517,45 @@ def _bundle_adjusted(problem: _Problem, start: torch.Tensor, options: RefineOpti
     tie = _point_tie(information, solved.weight, options)
     return (cam_rot.to(dtype), cam_pos.to(dtype), solved.focal.to(dtype), bones, solved.points.to(dtype), precision.to(dtype),
             tie.to(dtype))
+
+
+#: A view agrees with a joint's position when it sees it within this many noise spreads.
+_AGREEMENT_NOISES = 4.0
+#: A joint is moved to its consensus only this far away, metres (another solution, not a nudge)...
+_AGREEMENT_JUMP = 0.15
+#: ... and, where as many views agree on either, when the consensus is this much nearer its track.
+_AGREEMENT_MARGIN = 0.05
+#: Frames of the running median a joint's candidate positions are compared with.
+_AGREEMENT_WINDOW = 9
+
+
+def _agreed_points(solved: BundleProblem, options: RefineOptions) -> torch.Tensor:
+    """The bundle's ``(T, N, 3)`` joints, each replaced by its consensus triangulation
+    (:func:`flex2anim.triangulation.consensus_triangulation` through the solved cameras) where more
+    views agree on another position, or as many on one nearer to the joint's track (its running
+    median over :data:`_AGREEMENT_WINDOW` frames).
+
+    A robust fit keeps the views it started nearest to: a detection far off in one view, whose ray
+    happens to pass near another view's, can win over the right pair of views (a wrist 0.4 m off
+    for a few frames, fitting two views while the third is rejected)."""
+    numpy = lambda x: x.detach().double().cpu().numpy()  # noqa: E731
+    points = numpy(solved.points)
+    track = median_filter(points, size=(_AGREEMENT_WINDOW, 1, 1), mode="nearest")
+    views, frames = solved.uv.shape[:2]
+    projections = projection_matrices(numpy(solved.cam_rot), numpy(solved.cam_pos),
+                                      np.repeat(numpy(solved.focal)[:, None], frames, axis=1), np.zeros((views, frames, 2)))
+    uv, weight = numpy(solved.uv), numpy(solved.weight)
+    threshold = _AGREEMENT_NOISES * options.noise_px
+    agreed, inliers = consensus_triangulation(uv, weight, projections, threshold, track)
+    current = (weight > 0) & (reprojection_errors(points, uv, projections) <= threshold)
+    count, now = inliers.sum(0), current.sum(0)
+    nearer = np.linalg.norm(agreed - track, axis=-1) + _AGREEMENT_MARGIN < np.linalg.norm(points - track, axis=-1)
+    # More views agreeing (three at least: a pair's triangulation can be ill-conditioned where the
+    # bundle's joint is held by its bones), or as many and nearer to the track.
+    switch = (np.isfinite(agreed).all(-1) & (inliers != current).any(0)
+              & (np.linalg.norm(agreed - points, axis=-1) > _AGREEMENT_JUMP)
+              & (((count >= 3) & (count > now)) | ((now >= 2) & (count >= now) & nearer)))
+    return torch.as_tensor(np.where(switch[..., None], agreed, points), dtype=solved.points.dtype, device=solved.points.device)
 
 
 def _point_tie(information: torch.Tensor, weight: torch.Tensor, options: RefineOptions) -> torch.Tensor:

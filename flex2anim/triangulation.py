@@ -113,3 +113,62 @@ def triangulate(pixels: np.ndarray, weights: np.ndarray, projections: np.ndarray
     depth = np.einsum("...j,...j->...", projections[..., 2, :3], points) + projections[..., 2, 3]
     valid = (seen.sum(0) >= 2) & np.all((depth > 0) | ~seen, axis=0)
     return np.where(valid[..., None], points, np.nan)
+
+
+def reprojection_errors(points: np.ndarray, pixels: np.ndarray, projections: np.ndarray) -> np.ndarray:
+    """``(K, ..., N)`` distances between ``(..., N, 3)`` points projected through ``(K, ..., 3, 4)``
+    projections and ``(K, ..., N, 2)`` observations (pixel units; infinite behind a camera, NaN
+    where a point or an observation is missing)."""
+    projections = np.asarray(projections, dtype=np.float64)[..., None, :, :]
+    homogeneous = np.einsum("...ij,...j->...i", projections[..., :3], np.asarray(points, dtype=np.float64)[None]) + projections[..., 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        distance = np.linalg.norm(homogeneous[..., :2] / homogeneous[..., 2:3] - pixels, axis=-1)
+    return np.where(homogeneous[..., 2] > 0, distance, np.inf)
+
+
+def consensus_triangulation(pixels: np.ndarray, weights: np.ndarray, projections: np.ndarray, threshold: float,
+                            expected: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Triangulation by the largest set of views that agree (RANSAC over the pairs of views).
+
+    Every pair of views that sees a point gives a candidate (:func:`triangulate` of the pair); its
+    inliers are the views that see the point within ``threshold`` of the candidate's projection.
+    The candidate with the most inliers wins; between candidates with as many, the one nearest to
+    ``expected`` (where a point should be, e.g. a body model's joint), else the one whose inliers
+    fit best.  The point is then the triangulation of its inliers.  Two outliers can agree with each
+    other; with three views and one outlier, a pair with the outlier can explain two views as well as
+    the right pair does: ``expected`` decides such ties.
+
+    Args:
+        pixels, weights, projections: as :func:`triangulate`.
+        threshold: largest reprojection error of an inlier, pixel units.
+        expected: ``(..., N, 3)`` points that break ties, or ``None``.
+
+    Returns:
+        ``(..., N, 3)`` points (NaN where no two views agree) and ``(K, ..., N)`` bool inliers.
+    """
+    pixels = np.asarray(pixels, dtype=np.float64)
+    weights = np.asarray(weights, dtype=np.float64)
+    seen = np.isfinite(pixels).all(-1) & (weights > 0)
+    views = len(pixels)
+    best_count = np.zeros(seen.shape[1:], dtype=np.int64)
+    best_tie = np.full(seen.shape[1:], np.inf)
+    best_inliers = np.zeros_like(seen)
+    for i in range(views):
+        for j in range(i + 1, views):
+            pair = np.zeros_like(weights)
+            pair[[i, j]] = weights[[i, j]]
+            candidate = triangulate(pixels, pair, projections)
+            errors = reprojection_errors(candidate, pixels, projections)
+            inliers = seen & (errors <= threshold)
+            count = inliers.sum(0)
+            if expected is not None:
+                tie = np.linalg.norm(candidate - expected, axis=-1)
+            else:
+                tie = np.where(inliers, errors, 0.0).sum(0)
+            better = np.isfinite(candidate).all(-1) & inliers[i] & inliers[j] & (
+                (count > best_count) | ((count == best_count) & (tie < best_tie)))
+            best_count = np.where(better, count, best_count)
+            best_tie = np.where(better, tie, best_tie)
+            best_inliers = np.where(better[None], inliers, best_inliers)
+    points = triangulate(pixels, np.where(best_inliers, weights, 0.0), projections)
+    return points, best_inliers & np.isfinite(points).all(-1)[None]

@@ -314,3 +314,37 @@ def test_the_tie_to_the_calibrated_joints_is_loose_only_where_the_views_leave_a_
     strength = 0.5 / options.point_sigma**2
     expected = rotation @ torch.diag(torch.tensor([strength, strength, options.point_tie_gain * 10.0], dtype=torch.float64)) @ rotation.T
     np.testing.assert_allclose(tie.numpy(), expected.numpy(), rtol=1e-6, atol=1e-6 * strength)
+
+
+def test_a_joint_caught_by_an_outlier_view_returns_to_the_views_that_agree() -> None:
+    """Three views of a moving joint; for three frames view 1 sees it where a wrong point on view
+    2's ray projects, and the bundle's joint sits at that wrong point (views 1 and 2 fit it, view 3
+    does not): the consensus moves it back, the other frames stay as they were."""
+    from flex2anim.bundle import BundleProblem
+    from flex2anim.camera import look_at, project, world_to_camera
+    from flex2anim.refine import _agreed_points
+
+    frames, views = 20, 3
+    track = np.column_stack([np.linspace(-0.3, 0.3, frames), np.full(frames, 1.2), np.zeros(frames)])[:, None]  # (T, 1, 3)
+    centres = np.array([[4.0, 1.5, 0.0], [0.0, 1.6, 4.0], [-3.0, 1.4, 3.0]])
+    rotations = look_at(centres, np.broadcast_to([0.0, 1.2, 0.0], (views, 3)))
+    focal = np.ones(views)
+    seen = lambda points: project(world_to_camera(points[None], rotations[:, None], centres[:, None]), focal[:, None])  # noqa: E731
+    uv = seen(track)
+    wrong = track.copy()
+    ray = track[8:11] - centres[2]
+    wrong[8:11] = track[8:11] + 0.5 * ray / np.linalg.norm(ray, axis=-1, keepdims=True)
+    uv[1, 8:11] = seen(wrong)[1, 8:11]  # view 1's outlier lies on view 2's ray
+    t = lambda x: torch.as_tensor(np.ascontiguousarray(x), dtype=torch.float64)  # noqa: E731
+    solved = BundleProblem(
+        uv=t(uv), weight=t(np.ones((views, frames, 1))), points=t(wrong), prior_points=t(wrong),
+        cam_rot=t(np.broadcast_to(rotations[:, None], (views, frames, 3, 3))),
+        cam_pos=t(np.broadcast_to(centres[:, None], (views, frames, 3))), focal=t(focal),
+        lengths=t(np.zeros(0)), prior_lengths=t(np.zeros(0)), prior_focal=t(focal),
+        pairs=torch.zeros((0, 3), dtype=torch.long), moving=torch.zeros(views, dtype=torch.bool), rate=30.0,
+    )
+    agreed = _agreed_points(solved, RefineOptions()).numpy()
+    np.testing.assert_allclose(agreed, track, atol=1e-6)
+    # Where the bundle's joint is the one the views agree on, nothing moves.
+    kept = _agreed_points(replace(solved, points=t(track)), RefineOptions()).numpy()
+    np.testing.assert_array_equal(kept, track)
