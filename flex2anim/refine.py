@@ -546,16 +546,24 @@ def _agreed_points(solved: BundleProblem, options: RefineOptions) -> torch.Tenso
                                       np.repeat(numpy(solved.focal)[:, None], frames, axis=1), np.zeros((views, frames, 2)))
     uv, weight = numpy(solved.uv), numpy(solved.weight)
     threshold = _AGREEMENT_NOISES * options.noise_px
-    agreed, inliers = consensus_triangulation(uv, weight, projections, threshold, track)
-    current = (weight > 0) & (reprojection_errors(points, uv, projections) <= threshold)
-    count, now = inliers.sum(0), current.sum(0)
-    nearer = np.linalg.norm(agreed - track, axis=-1) + _AGREEMENT_MARGIN < np.linalg.norm(points - track, axis=-1)
+    seen = weight > 0
+    current = seen & (reprojection_errors(points, uv, projections) <= threshold)
+    # Only a joint that some view seeing it disagrees with, among three or more, has an alternative.
+    frame, joint = np.nonzero((seen & ~current).any(0) & (seen.sum(0) >= 3))
+    if not len(frame):
+        return solved.points
+    agreed, inliers = consensus_triangulation(uv[:, frame, joint, None], weight[:, frame, joint, None],
+                                              projections[:, frame], threshold, track[frame, joint, None])
+    agreed, inliers, old, now = agreed[:, 0], inliers[..., 0], points[frame, joint], current[:, frame, joint]
+    count = inliers.sum(0)
+    nearer = (np.linalg.norm(agreed - track[frame, joint], axis=-1) + _AGREEMENT_MARGIN
+              < np.linalg.norm(old - track[frame, joint], axis=-1))
     # More views agreeing (three at least: a pair's triangulation can be ill-conditioned where the
     # bundle's joint is held by its bones), or as many and nearer to the track.
-    switch = (np.isfinite(agreed).all(-1) & (inliers != current).any(0)
-              & (np.linalg.norm(agreed - points, axis=-1) > _AGREEMENT_JUMP)
-              & (((count >= 3) & (count > now)) | ((now >= 2) & (count >= now) & nearer)))
-    return torch.as_tensor(np.where(switch[..., None], agreed, points), dtype=solved.points.dtype, device=solved.points.device)
+    switch = (np.isfinite(agreed).all(-1) & (inliers != now).any(0) & (np.linalg.norm(agreed - old, axis=-1) > _AGREEMENT_JUMP)
+              & (((count >= 3) & (count > now.sum(0))) | ((now.sum(0) >= 2) & (count >= now.sum(0)) & nearer)))
+    points[frame[switch], joint[switch]] = agreed[switch]
+    return torch.as_tensor(points, dtype=solved.points.dtype, device=solved.points.device)
 
 
 def _point_tie(information: torch.Tensor, weight: torch.Tensor, options: RefineOptions) -> torch.Tensor:

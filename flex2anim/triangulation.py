@@ -155,9 +155,7 @@ def consensus_triangulation(pixels: np.ndarray, weights: np.ndarray, projections
     best_inliers = np.zeros_like(seen)
     for i in range(views):
         for j in range(i + 1, views):
-            pair = np.zeros_like(weights)
-            pair[[i, j]] = weights[[i, j]]
-            candidate = triangulate(pixels, pair, projections)
+            candidate = triangulate(pixels[[i, j]], weights[[i, j]], projections[[i, j]])
             errors = reprojection_errors(candidate, pixels, projections)
             inliers = seen & (errors <= threshold)
             count = inliers.sum(0)
