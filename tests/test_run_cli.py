@@ -78,6 +78,14 @@ def test_several_outputs_at_once(tmp_path: Path, standin: None, capsys: pytest.C
     assert motion is not None
 
 
+def test_the_body_height_is_reported_given_or_estimated(tmp_path: Path, standin: None, capsys: pytest.CaptureFixture) -> None:
+    clip = _write(tmp_path / "walk.json", _clip_json(20))
+    for extra, expected in (([], "the network's estimate"), (["--body-height", "1.7"], "body 1.70 m tall, as given")):
+        code, _, stderr = _run([str(clip), "-o", str(tmp_path / "walk.bvh"), *extra], capsys)
+        assert code == 0, stderr
+        assert len([line for line in stderr.splitlines() if ": body " in line and expected in line]) == 1, stderr
+
+
 def test_per_camera_outputs(tmp_path: Path, standin: None, capsys: pytest.CaptureFixture) -> None:
     clip = _write(tmp_path / "walk.json", _clip_json())
     code, _, stderr = _run([str(clip), "-o", str(tmp_path / "walk.bvh"), "-o", str(tmp_path / "walk.glb"), "--per-camera",

@@ -202,6 +202,17 @@ def refinement_summary(reconstruction: "Reconstruction", clip: "KeypointClip") -
     return lines
 
 
+def body_summary(reconstruction: "Reconstruction", given: bool) -> str:
+    """The skeleton's height, and whether it was given or is the network's guess."""
+    from flex2anim.kinematics import rest_height
+
+    height = rest_height(reconstruction.motion.skeleton)
+    if given:
+        return f"body {height:.2f} m tall, as given"
+    return (f"body {height:.2f} m tall, the network's estimate (cameras without calibration cannot measure size: "
+            "give --body-height when it is known)")
+
+
 class _Staging:
     """Hidden folders beside the targets; :meth:`commit` moves the files into place."""
 
@@ -416,7 +427,7 @@ def run(inputs: tuple[Path, ...], outputs: tuple[Path, ...], out_dir: Path | Non
             with tqdm(total=total, desc="flex2anim run", unit="frame", disable=not show, file=sys.stderr) as bar:
                 for job, clip, result in zip(jobs, clips, syncs):
                     reconstruction = reconstruct(clip, model, options, device=torch_device, progress=bar.update)
-                    for line in refinement_summary(reconstruction, clip):
+                    for line in [*refinement_summary(reconstruction, clip), body_summary(reconstruction, body_height is not None)]:
                         click.echo(f"flex2anim: {clip.source}: {line}", err=True)
                     write_outputs(reconstruction, clip, job.outputs, staging, units, per_camera, sync=result,
                                   background=background)
