@@ -541,27 +541,25 @@ def _agreed_points(solved: BundleProblem, options: RefineOptions) -> torch.Tenso
     numpy = lambda x: x.detach().double().cpu().numpy()  # noqa: E731
     points = numpy(solved.points)
     track = median_filter(points, size=(_AGREEMENT_WINDOW, 1, 1), mode="nearest")
-    views, frames = solved.uv.shape[:2]
-    projections = projection_matrices(numpy(solved.cam_rot), numpy(solved.cam_pos),
-                                      np.repeat(numpy(solved.focal)[:, None], frames, axis=1), np.zeros((views, frames, 2)))
+    projections = _projections(solved.cam_rot, solved.cam_pos, solved.focal)
     uv, weight = numpy(solved.uv), numpy(solved.weight)
     threshold = _AGREEMENT_NOISES * options.noise_px
     seen = weight > 0
-    current = seen & (reprojection_errors(points, uv, projections) <= threshold)
+    fitted = seen & (reprojection_errors(points, uv, projections) <= threshold)
     # Only a joint that some view seeing it disagrees with, among three or more, has an alternative.
-    frame, joint = np.nonzero((seen & ~current).any(0) & (seen.sum(0) >= 3))
+    frame, joint = np.nonzero((seen & ~fitted).any(0) & (seen.sum(0) >= 3))
     if not len(frame):
         return solved.points
     agreed, inliers = consensus_triangulation(uv[:, frame, joint, None], weight[:, frame, joint, None],
                                               projections[:, frame], threshold, track[frame, joint, None])
-    agreed, inliers, old, now = agreed[:, 0], inliers[..., 0], points[frame, joint], current[:, frame, joint]
-    count = inliers.sum(0)
+    agreed, inliers, fitted, there = agreed[:, 0], inliers[..., 0], fitted[:, frame, joint], points[frame, joint]
+    count, fitted_count = inliers.sum(0), fitted.sum(0)
     nearer = (np.linalg.norm(agreed - track[frame, joint], axis=-1) + _AGREEMENT_MARGIN
-              < np.linalg.norm(old - track[frame, joint], axis=-1))
+              < np.linalg.norm(there - track[frame, joint], axis=-1))
     # More views agreeing (three at least: a pair's triangulation can be ill-conditioned where the
     # bundle's joint is held by its bones), or as many and nearer to the track.
-    switch = (np.isfinite(agreed).all(-1) & (inliers != now).any(0) & (np.linalg.norm(agreed - old, axis=-1) > _AGREEMENT_JUMP)
-              & (((count >= 3) & (count > now.sum(0))) | ((now.sum(0) >= 2) & (count >= now.sum(0)) & nearer)))
+    switch = (np.isfinite(agreed).all(-1) & (inliers != fitted).any(0) & (np.linalg.norm(agreed - there, axis=-1) > _AGREEMENT_JUMP)
+              & (((count >= 3) & (count > fitted_count)) | ((fitted_count >= 2) & (count >= fitted_count) & nearer)))
     points[frame[switch], joint[switch]] = agreed[switch]
     return torch.as_tensor(points, dtype=solved.points.dtype, device=solved.points.device)
 
@@ -579,14 +577,20 @@ def _point_tie(information: torch.Tensor, weight: torch.Tensor, options: RefineO
     return (vectors * eigenvalues[..., None, :]) @ vectors.transpose(-1, -2)
 
 
+def _projections(cam_rot: torch.Tensor, cam_pos: torch.Tensor, focal: torch.Tensor) -> np.ndarray:
+    """``(K, P, 3, 4)`` float64 projection matrices in image units (principal point at 0) of ``K``
+    cameras with ``P`` poses each (``(K, P, 3, 3)`` world-from-camera, ``(K, P, 3)`` centres, ``(K,)`` focal)."""
+    numpy = lambda x: x.detach().double().cpu().numpy()  # noqa: E731
+    views, poses = cam_rot.shape[:2]
+    return projection_matrices(numpy(cam_rot), numpy(cam_pos), np.repeat(numpy(focal)[:, None], poses, axis=1),
+                               np.zeros((views, poses, 2)))
+
+
 def _triangulated(problem: _Problem) -> torch.Tensor:
     """``(T, N, 3)`` float64 linear triangulation of the input joints through the problem's
     cameras (image units: the principal point at 0; NaN where fewer than two views see a joint)."""
     numpy = lambda x: x.detach().double().cpu().numpy()  # noqa: E731
-    views, poses = problem.cam_rot0.shape[:2]
-    projections = projection_matrices(numpy(problem.cam_rot0), numpy(problem.cam_pos0),
-                                      np.repeat(numpy(problem.focal0)[:, None], poses, axis=1), np.zeros((views, poses, 2)))
-    points = triangulate(numpy(problem.uv), numpy(problem.weight), projections)
+    points = triangulate(numpy(problem.uv), numpy(problem.weight), _projections(problem.cam_rot0, problem.cam_pos0, problem.focal0))
     return torch.as_tensor(points, device=problem.uv.device)
 
 
