@@ -40,9 +40,15 @@ def projection_matrices(
     return intrinsics_matrix(focal_px, principal_px) @ np.concatenate([cam_from_world, t], axis=-1)
 
 
+def _homogeneous(points: np.ndarray, projections: np.ndarray) -> np.ndarray:
+    """``(..., P, 3)`` homogeneous pixels (the last one the depth) of ``(..., P, 3)`` points through
+    ``(..., 3, 4)`` projections (the leading axes broadcast)."""
+    return np.einsum("...ij,...pj->...pi", projections[..., :3], points) + projections[..., None, :, 3]
+
+
 def project(points: np.ndarray, projections: np.ndarray) -> np.ndarray:
     """``(..., P, 2)`` pixels of ``(..., P, 3)`` points through ``(..., 3, 4)`` projections."""
-    homogeneous = np.einsum("...ij,...pj->...pi", projections[..., :3], points) + projections[..., None, :, 3]
+    homogeneous = _homogeneous(points, projections)
     return homogeneous[..., :2] / homogeneous[..., 2:3]
 
 
@@ -119,8 +125,7 @@ def reprojection_errors(points: np.ndarray, pixels: np.ndarray, projections: np.
     """``(K, ..., N)`` distances between ``(..., N, 3)`` points projected through ``(K, ..., 3, 4)``
     projections and ``(K, ..., N, 2)`` observations (pixel units; infinite behind a camera, NaN
     where a point or an observation is missing)."""
-    projections = np.asarray(projections, dtype=np.float64)[..., None, :, :]
-    homogeneous = np.einsum("...ij,...j->...i", projections[..., :3], np.asarray(points, dtype=np.float64)[None]) + projections[..., 3]
+    homogeneous = _homogeneous(np.asarray(points, dtype=np.float64)[None], np.asarray(projections, dtype=np.float64))
     with np.errstate(divide="ignore", invalid="ignore"):
         distance = np.linalg.norm(homogeneous[..., :2] / homogeneous[..., 2:3] - pixels, axis=-1)
     return np.where(homogeneous[..., 2] > 0, distance, np.inf)
