@@ -15,9 +15,8 @@ shared by all frames (each a pair of points one bone apart).  The objective, a s
   (the change of ``log(R_t^T R_{t+1})`` from frame to frame: a steady pan costs nothing) and centre.  (A
   zooming camera is fitted as one moving closer: the root-relative body it sees is the same.)
 
-No residual couples two frames' points, so the normal equations have one ``3N x 3N`` block per
-frame, itself block diagonal over the groups of points the rigid bones join (:class:`_PointBlocks`:
-a leg chain with the hips, an arm, a point on its own); the points are eliminated with the Schur complement (Triggs et al., "Bundle adjustment,
+No residual couples two frames' points, so the normal equations have one dense ``3N x 3N`` block
+per frame; the points are eliminated with the Schur complement (Triggs et al., "Bundle adjustment,
 a modern synthesis", 2000).  What is left couples the static cameras and the bones with everything,
 and a moving view's frame with its neighbours two frames either side: a small dense system when no
 view moves, else a banded one with a dense border (banded Cholesky, then the border's Schur
@@ -223,109 +222,11 @@ def parameter_layout(moving: np.ndarray, frames: int, bones: int) -> tuple[np.nd
 
 
 @dataclass(frozen=True)
-class _PointBlocks:
-    """The points' part of one frame's normal equations, for every frame: block diagonal over the
-    connected groups of points the rigid pairs join (no other term couples two points of a frame).
-
-    Groups of one size are batched: ``members[g]`` ``(G, s)`` point indices (one group per row) and
-    ``matrices[g]`` ``(T, G, 3s, 3s)``, rows and columns point by point in ``members`` order.
-    """
-
-    members: tuple[torch.Tensor, ...]
-    matrices: tuple[torch.Tensor, ...]
-
-    def damped(self, damping: float) -> "_PointBlocks":
-        """Levenberg-Marquardt: every diagonal entry times ``1 + damping`` (plus a tiny floor)."""
-        return _PointBlocks(self.members, tuple(
-            m + damping * torch.diag_embed(torch.diagonal(m, dim1=-2, dim2=-1) + 1e-9) for m in self.matrices))
-
-    def cholesky(self) -> "_PointBlocks":
-        """The blocks' lower Cholesky factors (raises ``torch.linalg.LinAlgError`` if one is not
-        positive definite)."""
-        return _PointBlocks(self.members, tuple(torch.linalg.cholesky(m) for m in self.matrices))
-
-    def solve(self, rhs: torch.Tensor) -> torch.Tensor:
-        """``H^-1 rhs`` for ``(T, 3N, C)`` right-hand sides, with these blocks as Cholesky factors."""
-        frames, columns = rhs.shape[0], rhs.shape[-1]
-        by_point = rhs.reshape(frames, -1, 3, columns)
-        out = torch.empty_like(by_point)
-        for members, factor in zip(self.members, self.matrices):
-            part = by_point[:, members].reshape(frames, members.shape[0], -1, columns)  # (T, G, 3s, C)
-            out[:, members] = torch.cholesky_solve(part, factor).reshape(frames, *members.shape, 3, columns)
-        return out.reshape(rhs.shape)
-
-    def diagonal(self, points: int) -> torch.Tensor:
-        """``(T, N, 3, 3)`` each point's own ``3 x 3`` block."""
-        frames = self.matrices[0].shape[0]
-        out = self.matrices[0].new_empty(frames, points, 3, 3)
-        for members, matrix in zip(self.members, self.matrices):
-            size = members.shape[1]
-            blocks = matrix.reshape(frames, members.shape[0], size, 3, size, 3)
-            for i in range(size):
-                out[:, members[:, i]] = blocks[:, :, i, :, i, :]
-        return out
-
-
-def _rigid_groups(pairs: torch.Tensor, points: int) -> tuple[torch.Tensor, ...]:
-    """The connected groups of ``points`` points under the ``(P, 3)`` rigid pairs, batched by size:
-    per size (ascending) a ``(G, s)`` long tensor, each row one group's points in ascending order."""
-    root = list(range(points))
-
-    def find(i: int) -> int:
-        while root[i] != i:
-            i = root[i]
-        return i
-
-    for child, parent in pairs[:, :2].tolist():
-        root[find(child)] = find(parent)
-    groups: dict[int, list[int]] = {}
-    for i in range(points):
-        groups.setdefault(find(i), []).append(i)
-    sizes = sorted({len(g) for g in groups.values()})
-    return tuple(torch.tensor([g for g in groups.values() if len(g) == size], device=pairs.device) for size in sizes)
-
-
-def _point_blocks(own: torch.Tensor, pairs: torch.Tensor, unit: torch.Tensor, prior: float) -> _PointBlocks:
-    """The :class:`_PointBlocks` of ``(T, N, 3, 3)`` per-point terms ``own``, the rigid pairs'
-    ``(T, P, 3)`` unit-scaled directions ``unit`` (``J = [u, -u]`` on child and parent) and a point
-    prior of precision ``prior`` on every coordinate."""
-    frames, points = own.shape[:2]
-    members = _rigid_groups(pairs, points)
-    where = {}  # point -> (batch, group row, position in the group)
-    for batch, rows in enumerate(members):
-        for row, group in enumerate(rows.tolist()):
-            for position, point in enumerate(group):
-                where[point] = (batch, row, position)
-    blocks = []
-    for rows in members:
-        count, size = rows.shape
-        block = own.new_zeros(frames, count, size, 3, size, 3)
-        for i in range(size):
-            block[:, :, i, :, i, :] = own[:, rows[:, i]]
-        blocks.append(block)
-    outer = unit[..., :, None] * unit[..., None, :]  # (T, P, 3, 3)
-    for p, (child, parent) in enumerate(pairs[:, :2].tolist()):
-        batch, row, a = where[child]
-        _, _, b = where[parent]
-        block = blocks[batch]
-        block[:, row, a, :, a, :] += outer[:, p]
-        block[:, row, b, :, b, :] += outer[:, p]
-        block[:, row, a, :, b, :] -= outer[:, p]
-        block[:, row, b, :, a, :] -= outer[:, p]
-    matrices = []
-    for rows, block in zip(members, blocks):
-        count, size = rows.shape
-        matrix = block.reshape(frames, count, 3 * size, 3 * size)
-        matrices.append(matrix + prior * torch.eye(3 * size, dtype=own.dtype, device=own.device))
-    return _PointBlocks(members, tuple(matrices))
-
-
-@dataclass(frozen=True)
 class _System:
     """Gauss-Newton normal equations of the IRLS-weighted objective at the current values.
 
     Attributes:
-        hpp: the points' blocks (:class:`_PointBlocks`); gp: ``(T, 3N)``.
+        hpp: ``(T, 3N, 3N)`` points' blocks; gp: ``(T, 3N)``.
         hpl: ``(T, 3N, L)`` points against the frame's ``L = 7 K + B`` camera and bone parameters.
         hll: ``(T, L, L)`` those parameters' own per-frame terms (reprojection, rigid bones); gl: ``(T, L)``.
         prior: ``(U, U)`` sparse priors and smoothness over the ``U`` unknowns; gprior: ``(U,)``.
@@ -333,7 +234,7 @@ class _System:
         moving_unknowns: how many of the unknowns, the last ones, are the moving views' poses.
     """
 
-    hpp: _PointBlocks
+    hpp: torch.Tensor
     gp: torch.Tensor
     hpl: torch.Tensor
     hll: torch.Tensor
@@ -493,6 +394,10 @@ def _normal_equations(problem: BundleProblem, settings: BundleSettings, robust: 
     lin = _linearised(problem, settings, robust)
     in_cam, uv, residual, weight, d_proj, j_point = lin.in_cam, lin.uv, lin.residual, lin.weight, lin.d_proj, lin.j_point
     wj_point = weight[..., None, None] * j_point
+    # Points block: per point the sum over views, placed on the diagonal of the frame's block.
+    diag = _summed_over_views(wj_point, j_point)  # (T, N, 3, 3)
+    eye_n = torch.eye(points, dtype=dtype, device=device)
+    hpp = torch.einsum("ab,taij->taibj", eye_n, diag)  # (T, N, 3, N, 3)
     gp = (wj_point.transpose(-1, -2) @ residual[..., None])[..., 0].sum(0)  # (T, N, 3)
     # Points-cameras block and the cameras' own, per frame.
     if free:
@@ -510,13 +415,15 @@ def _normal_equations(problem: BundleProblem, settings: BundleSettings, robust: 
     incidence = torch.zeros(len(problem.pairs), points, dtype=dtype, device=device)
     incidence[torch.arange(len(problem.pairs)), child] = 1.0
     incidence[torch.arange(len(problem.pairs)), parent] = -1.0
+    hpp = hpp + torch.einsum("pa,pb,tpi,tpj->taibj", incidence, incidence, unit, unit)
     gp = gp + torch.einsum("pa,tpi,tp->tai", incidence, unit, error)
     # de/d(log L_b) = -L_b / sigma (the geometric mean's direction is fixed by the prior's ridge).
     j_bone = torch.zeros(frames, len(problem.pairs), bones, dtype=dtype, device=device)
     j_bone[:, torch.arange(len(problem.pairs)), bone] = -length / settings.rigid_sigma
     hpb = torch.einsum("pa,tpi,tpb->taib", incidence, unit, j_bone)  # (T, N, 3, B)
-    # The points' blocks: per point the sum over the views, the rigid pairs, the point prior.
-    hpp = _point_blocks(_summed_over_views(wj_point, j_point), problem.pairs, unit, 1.0 / settings.point_sigma**2)
+    # The point prior.
+    hpp = hpp.reshape(frames, 3 * points, 3 * points)
+    hpp = hpp + torch.eye(3 * points, dtype=dtype, device=device) / settings.point_sigma**2
     gp = gp.reshape(frames, 3 * points) + (problem.points - problem.prior_points).reshape(frames, -1) / settings.point_sigma**2
     if not free:
         none = torch.zeros(frames, 0, dtype=dtype, device=device)
@@ -597,13 +504,14 @@ def _step(problem: BundleProblem, settings: BundleSettings, system: _System, dam
     views = problem.cam_rot.shape[0]
     size = system.prior.shape[0]
     static = not bool(problem.moving.any())
-    chol = system.hpp.damped(damping).cholesky()
-    y = chol.solve(system.gp[..., None])[..., 0]  # Hpp^-1 gp
+    hpp = system.hpp + damping * torch.diag_embed(torch.diagonal(system.hpp, dim1=-2, dim2=-1) + 1e-9)
+    chol = torch.linalg.cholesky(hpp)
+    y = torch.cholesky_solve(system.gp[..., None], chol)[..., 0]  # Hpp^-1 gp
     frozen = _frozen(problem, settings, system.layout, size)
     if frozen.all():
         return replace(problem, points=problem.points - y.reshape(frames, -1, 3))
     delta = np.zeros(size)
-    z = chol.solve(system.hpl)  # Hpp^-1 Hpl
+    z = torch.cholesky_solve(system.hpl, chol)  # Hpp^-1 Hpl
     reduced = system.hll - system.hpl.transpose(-1, -2) @ z
     # Levenberg-Marquardt damping of the unknowns' own curvature (before the points' elimination).
     diagonal = system.prior.diagonal()
@@ -674,7 +582,10 @@ def point_information(problem: BundleProblem, settings: BundleSettings, robust: 
     point prior and the rigid bones' diagonal part) at the current values: the inverse of its
     Gaussian uncertainty, metres^-2."""
     hpp = _normal_equations(problem, replace(settings, free_cameras=False), robust).hpp  # the points' terms only
-    return hpp.diagonal(problem.points.shape[1])
+    frames, points = problem.points.shape[:2]
+    blocks = hpp.reshape(frames, points, 3, points, 3)
+    index = torch.arange(points, device=hpp.device)
+    return blocks[:, index, :, index, :].transpose(0, 1)
 
 
 def smooth_points(points: np.ndarray, information: np.ndarray, rate: float, acceleration_sigma: float) -> np.ndarray:

@@ -100,9 +100,9 @@ def test_normal_equations_gradient_matches_autograd(moving: tuple[int, ...]) -> 
     np.testing.assert_allclose(g, expected / 2, rtol=1e-6, atol=1e-6 * np.abs(g).max())
 
 
-def test_point_blocks_are_the_points_hessian_and_solve_it() -> None:
+def test_points_block_is_the_points_hessian() -> None:
     """At the truth (every residual zero) the Gauss-Newton points' matrix is the cost's Hessian in the
-    points; its blocks (one per group of rigidly joined points) must hold all of it and solve with it."""
+    points: each frame's block holds all of it (no term couples two frames' points)."""
     problem, truth, *_ = _problem(3)
     frames, points = 2, truth.shape[1]
     truth, cam_rot, cam_pos = truth[:frames], problem.cam_rot[:, :frames], problem.cam_pos[:, :frames]
@@ -112,19 +112,11 @@ def test_point_blocks_are_the_points_hessian_and_solve_it() -> None:
                       cam_pos=cam_pos, lengths=exact, prior_lengths=exact)
     hessian = torch.autograd.functional.hessian(
         lambda x: cost(replace(problem, points=x.reshape(frames, points, 3)), SETTINGS, 0.03), truth.reshape(-1))
-    blocks = _normal_equations(problem, SETTINGS, 0.03).hpp
-    dense = torch.zeros(frames, 3 * points, 3 * points, dtype=torch.float64)
-    for members, matrix in zip(blocks.members, blocks.matrices):
-        for row, group in enumerate(members.tolist()):
-            index = torch.tensor([3 * p + i for p in group for i in range(3)])
-            dense[:, index[:, None], index[None, :]] = matrix[:, row]
     hessian = hessian.reshape(frames, 3 * points, frames, 3 * points) / 2  # cost is a sum of squares
+    blocks = _normal_equations(problem, SETTINGS, 0.03).hpp
     for t in range(frames):
-        np.testing.assert_allclose(hessian[t, :, t].numpy(), dense[t].numpy(), rtol=1e-7, atol=1e-9 * float(dense.abs().max()))
-        assert float(hessian[t, :, 1 - t].abs().max()) == 0.0  # no term couples two frames' points
-    rhs = torch.as_tensor(np.random.default_rng(0).normal(size=(frames, 3 * points, 2)))
-    solved = blocks.cholesky().solve(rhs)
-    np.testing.assert_allclose((dense @ solved).numpy(), rhs.numpy(), atol=1e-9)
+        np.testing.assert_allclose(hessian[t, :, t].numpy(), blocks[t].numpy(), rtol=1e-7, atol=1e-9 * float(blocks.abs().max()))
+        assert float(hessian[t, :, 1 - t].abs().max()) == 0.0
 
 
 def test_exact_2d_recovers_cameras_and_focal_lengths() -> None:
