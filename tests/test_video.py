@@ -234,6 +234,13 @@ def test_detect_command_writes_project_json(tmp_path, capsys) -> None:
     assert (clip.views[0].width, clip.views[1].width) == (1080, 1088)
 
 
+def test_detection_keeps_mediapipe_start_up_notes_off_the_terminal(tmp_path, capfd) -> None:
+    clip = _cut_video(VIDEOS / "cam03.mp4", tmp_path / "cam03.mp4", 4)
+    code, _, err = _run(["detect", str(clip), "-o", str(tmp_path / "clip.json")], capfd)
+    assert code == 0, err
+    assert "inference_feedback_manager" not in err and "absl::InitializeLog" not in err and "XNNPACK" not in err
+
+
 def _cut_video(source, target, frames: int, blank: bool = False):
     import cv2
 

@@ -14,6 +14,7 @@ from flex2anim.errors import InputError
 from flex2anim.sync import Track
 from flex2anim.video.decode import VideoInfo, probe_video, read_ahead, read_frames
 from flex2anim.video.detect import Detector, make_detector
+from flex2anim.video.native_log import native_stderr_filtered
 
 #: A view counts as showing a person when it has keypoints in at least this fraction of frames.
 MIN_DETECTED_FRACTION = 0.1
@@ -41,20 +42,22 @@ def detect_videos(paths: Sequence[Path], detector: Detector | str = "mediapipe",
             first such video in the order given).
     """
     infos = [probe_video(path) for path in paths]
-    if isinstance(detector, str):
-        detector = make_detector(detector, fix_swaps=fix_swaps)
     from tqdm import tqdm
 
-    show = sys.stderr.isatty() if progress is None else progress
     workers = max(1, min(len(infos), os.cpu_count() or 1) if workers is None else workers)
+    # The detector's native start-up notes (MediaPipe, TensorFlow Lite) are kept off the terminal.
+    with native_stderr_filtered():
+        if isinstance(detector, str):
+            detector = make_detector(detector, fix_swaps=fix_swaps)
+        show = sys.stderr.isatty() if progress is None else progress
 
-    def detect(position: int, info: VideoInfo) -> np.ndarray:
-        with tqdm(total=info.frame_count, desc=f"detect {info.path.name}", unit="frame", disable=not show,
-                  file=sys.stderr, position=position) as bar:
-            return detector.detect(read_ahead(read_frames(info)), info.width, info.height, progress=bar.update)
+        def detect(position: int, info: VideoInfo) -> np.ndarray:
+            with tqdm(total=info.frame_count, desc=f"detect {info.path.name}", unit="frame", disable=not show,
+                      file=sys.stderr, position=position) as bar:
+                return detector.detect(read_ahead(read_frames(info)), info.width, info.height, progress=bar.update)
 
-    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="flex2anim-detect") as pool:
-        detections = list(pool.map(detect, range(len(infos)), infos))
+        with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="flex2anim-detect") as pool:
+            detections = list(pool.map(detect, range(len(infos)), infos))
     tracks, taken = [], set()
     for info, keypoints in zip(infos, detections):
         seen = np.any(keypoints[..., 2] > 0, axis=1) if len(keypoints) else np.zeros(0, dtype=bool)
