@@ -901,7 +901,7 @@ def _refine(
         fits = refined_med <= raw_med and (refined_med <= options.accept_ratio * raw_med or refined_med <= noise)
     turned = _root_deviation_deg(root_cam_rot, network.root_rotations, network.reliable)
     turned[flagged] = np.nan
-    doubt = _facing_doubt(turned, focal, start_focal, options)
+    doubt = _facing_doubt(turned, focal, start_focal, refined_px, raw_px, options)
     changed = _pose_change_mm(out["local"], bones, network)
     allowed = max(options.max_pose_change_mm,
                   options.pose_change_gain * _network_misfit_mm(network, raw_px, start_focal, pixel_scale))
@@ -1002,9 +1002,13 @@ def _pose_change_mm(local_rotations: np.ndarray, bone_lengths: np.ndarray, netwo
 #: A view may face the cameras further than ``max_root_deviation_deg`` from the network's reading
 #: only with its focal length within this many ``focal_prior_sigma`` of the start.
 FACING_FOCAL_SIGMAS = 2.0
+#: ... and more than this many degrees only where the fit explains its 2D clearly better than the
+#: network's answer did (``accept_ratio``).
+FACING_TURN_UNEXPLAINED_DEG = 90.0
 
 
-def _facing_doubt(turned: np.ndarray, focal: np.ndarray, start_focal: np.ndarray, options: RefineOptions) -> str | None:
+def _facing_doubt(turned: np.ndarray, focal: np.ndarray, start_focal: np.ndarray, refined_px: np.ndarray,
+                  raw_px: np.ndarray, options: RefineOptions) -> str | None:
     """Why a refined body's facing contradicts the network's reading of the views, or ``None``.
 
     A mirror-image or depth-reversed fit is turned away from that reading in every view: the median
@@ -1013,7 +1017,11 @@ def _facing_doubt(turned: np.ndarray, focal: np.ndarray, start_focal: np.ndarray
     hard view by 50-75 degrees where the views agree on the right fit), but not through a focal
     length (``(K,)`` image units) more than :data:`FACING_FOCAL_SIGMAS` prior spreads from its start:
     a view refitted as seen from far away (or close up) trades its perspective for depth, the way a
-    wrong basin explains it.
+    wrong basin explains it. Nor by more than :data:`FACING_TURN_UNEXPLAINED_DEG` where its median
+    reprojection error (``refined_px``, pixels) is not clearly below the network's own (``raw_px``):
+    a network that read the view back to front misfits its 2D badly; one whose reading the 2D fits
+    about as well was right, and the refined camera of that view is a wrong solution (seen on a
+    synthetic moving rig: one view 107 degrees away, 15 px against the network's 16).
     """
     limit = options.max_root_deviation_deg
     judged = np.flatnonzero(np.isfinite(turned))
@@ -1028,6 +1036,10 @@ def _facing_doubt(turned: np.ndarray, focal: np.ndarray, start_focal: np.ndarray
         if turned[k] > limit and shift > FACING_FOCAL_SIGMAS:
             return (f"its body faces view {k} {turned[k]:.0f} degrees away from the network's reading of it, through "
                     f"a focal length of {focal[k]:.2f} against {start_focal[k]:.2f} at the start (a wrong solution?)")
+        if turned[k] > FACING_TURN_UNEXPLAINED_DEG and not refined_px[k] <= options.accept_ratio * raw_px[k]:
+            return (f"its body faces view {k} {turned[k]:.0f} degrees away from the network's reading of it, though "
+                    f"that reading fits the view about as well ({raw_px[k]:.0f} px against {refined_px[k]:.0f}; a wrong "
+                    "solution?)")
     return None
 
 

@@ -181,14 +181,30 @@ def test_one_view_the_network_misread_does_not_reject_a_fit_the_views_agree_on()
 
 def test_one_view_may_be_turned_past_the_limit_only_through_a_focal_length_near_its_start() -> None:
     options, start = RefineOptions(), np.ones(4)
+    refined, raw = np.full(4, 8.0), np.full(4, 30.0)  # pixels: the fit explains every view far better
     turned = np.array([12.0, 50.0, 9.0, 15.0])
-    assert _facing_doubt(turned, np.array([0.8, 1.3, 1.1, 0.9]), start, options) is None
-    far = _facing_doubt(turned, np.array([0.8, 2.1, 1.1, 0.9]), start, options)
+    assert _facing_doubt(turned, np.array([0.8, 1.3, 1.1, 0.9]), start, refined, raw, options) is None
+    far = _facing_doubt(turned, np.array([0.8, 2.1, 1.1, 0.9]), start, refined, raw, options)
     assert far is not None and "view 1 50 degrees" in far
-    assert _facing_doubt(np.array([12.0, 30.0, 9.0, 15.0]), np.array([0.8, 2.1, 1.1, 0.9]), start, options) is None
-    mirrored = _facing_doubt(np.array([70.0, 50.0, 60.0, 15.0]), np.ones(4), start, options)
+    assert _facing_doubt(np.array([12.0, 30.0, 9.0, 15.0]), np.array([0.8, 2.1, 1.1, 0.9]), start, refined, raw,
+                         options) is None
+    mirrored = _facing_doubt(np.array([70.0, 50.0, 60.0, 15.0]), np.ones(4), start, refined, raw, options)
     assert mirrored is not None and "faces the cameras 55 degrees" in mirrored
-    assert _facing_doubt(np.array([np.nan, 50.0, 9.0, 15.0]), np.array([9.0, 1.0, 1.0, 1.0]), start, options) is None
+    assert _facing_doubt(np.array([np.nan, 50.0, 9.0, 15.0]), np.array([9.0, 1.0, 1.0, 1.0]), start, refined, raw,
+                         options) is None
+
+
+def test_one_view_turned_far_from_a_reading_that_fits_it_as_well_is_a_wrong_solution() -> None:
+    """A view turned 107 degrees from the network's reading: kept where the refined camera explains its
+    2D clearly better (the network read it back to front), refused where the reading fits it about as well."""
+    options, start, turned = RefineOptions(), np.ones(4), np.array([13.0, 6.0, 107.0, 26.0])
+    assert _facing_doubt(turned, np.ones(4), start, np.array([14.0, 15.0, 9.0, 35.0]), np.array([29.0, 56.0, 40.0, 80.0]),
+                         options) is None
+    doubt = _facing_doubt(turned, np.ones(4), start, np.array([14.0, 15.0, 15.0, 35.0]), np.array([29.0, 56.0, 16.0, 80.0]),
+                          options)
+    assert doubt is not None and "view 2 107 degrees" in doubt and "16 px against 15" in doubt
+    assert _facing_doubt(np.array([13.0, 6.0, 80.0, 26.0]), np.ones(4), start, np.array([14.0, 15.0, 15.0, 35.0]),
+                         np.array([29.0, 56.0, 16.0, 80.0]), options) is None
 
 
 def test_the_pose_change_ignores_scale_and_facing_and_rejects_a_fit_far_from_the_network() -> None:
