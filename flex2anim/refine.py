@@ -129,7 +129,7 @@ class RefineOptions:
     camera_acceleration_sigma: float = 6.0
     contact_sigma: float = 0.1
     point_sigma: float = 0.005
-    point_tie_gain: float = 20.0
+    point_tie_gain: float = 5.0
     bad_view_ratio: float = 3.0
     max_root_deviation_deg: float = 40.0
     max_pose_change_mm: float = 100.0
