@@ -35,6 +35,7 @@ import torch
 from scipy import linalg, sparse
 from scipy.sparse import linalg as sparse_linalg
 
+from flex2anim.arrays import tensor_to_numpy
 from flex2anim.camera import MIN_DEPTH, project, world_to_camera
 from flex2anim.rotations import cross_matrix, rotvec_to_inverse_right_jacobian, rotvec_to_matrix, small_matrix_to_rotvec
 
@@ -289,7 +290,6 @@ def _band_terms(residual: np.ndarray, blocks: np.ndarray, index: np.ndarray
 def _prior_terms(problem: BundleProblem, settings: BundleSettings, layout: np.ndarray, size: int
                  ) -> tuple[sparse.csr_matrix, np.ndarray]:
     """The priors' and smoothness terms' Hessian ``(U, U)`` and gradient ``(U,)`` (float64 numpy)."""
-    numpy = lambda x: x.detach().double().cpu().numpy()  # noqa: E731
     views, frames = problem.uv.shape[:2]
     bones = problem.lengths.shape[0]
     rows, cols, values = [], [], []
@@ -305,21 +305,21 @@ def _prior_terms(problem: BundleProblem, settings: BundleSettings, layout: np.nd
 
     # Bone lengths: the log ratios' spread around their mean, and a stiff ridge on their mean.
     bone_index = layout[0, views * CAMERA_PARAMETERS:]
-    log_bones = numpy(_log_ratio(problem.lengths, problem.prior_lengths))
+    log_bones = tensor_to_numpy(_log_ratio(problem.lengths, problem.prior_lengths))
     centred = np.eye(bones) - 1.0 / bones
     add(sparse.csr_matrix(centred / settings.bone_sigma), centred @ log_bones / settings.bone_sigma, bone_index)
     ridge = np.sqrt(_MEAN_RIDGE) * np.ones((1, bones))
     add(sparse.csr_matrix(ridge), ridge @ log_bones, bone_index)
     # Focal lengths.
     focal_index = layout[0, CAMERA_PARAMETERS - 1: views * CAMERA_PARAMETERS: CAMERA_PARAMETERS]
-    log_focal = numpy(_log_ratio(problem.focal, problem.prior_focal))
+    log_focal = tensor_to_numpy(_log_ratio(problem.focal, problem.prior_focal))
     add(sparse.identity(views, format="csr") / settings.focal_sigma, log_focal / settings.focal_sigma, focal_index)
     # Moving views: accelerations of rotation and centre.
     if frames >= 3:
         scale = problem.rate**2 / settings.camera_acceleration_sigma
-        rotations, centres = numpy(problem.cam_rot), numpy(problem.cam_pos)
+        rotations, centres = tensor_to_numpy(problem.cam_rot), tensor_to_numpy(problem.cam_pos)
         second = np.broadcast_to(np.array([1.0, -2.0, 1.0])[:, None, None] * np.eye(3), (frames - 2, 3, 3, 3))
-        for k in np.flatnonzero(numpy(problem.moving).astype(bool)):
+        for k in np.flatnonzero(tensor_to_numpy(problem.moving).astype(bool)):
             index = layout[:, k * CAMERA_PARAMETERS: k * CAMERA_PARAMETERS + 6]  # (T, 6)
             turn, turn_blocks = _acceleration_blocks(rotations[k])
             move = np.diff(centres[k], n=2, axis=0)

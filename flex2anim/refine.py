@@ -47,6 +47,7 @@ import torch
 from scipy.ndimage import median_filter
 from threadpoolctl import threadpool_limits
 
+from flex2anim.arrays import tensor_to_numpy
 from flex2anim.bundle import (
     BundleProblem, BundleSettings, adjust, geman_mcclure, point_information, smooth_points, squared_errors, view_information,
 )
@@ -538,11 +539,10 @@ def _agreed_points(solved: BundleProblem, options: RefineOptions) -> torch.Tenso
     A robust fit keeps the views it started nearest to: a detection far off in one view, whose ray
     happens to pass near another view's, can win over the right pair of views (a wrist 0.4 m off
     for a few frames, fitting two views while the third is rejected)."""
-    numpy = lambda x: x.detach().double().cpu().numpy()  # noqa: E731
-    points = numpy(solved.points)
+    points = tensor_to_numpy(solved.points)
     track = median_filter(points, size=(_AGREEMENT_WINDOW, 1, 1), mode="nearest")
     projections = _projections(solved.cam_rot, solved.cam_pos, solved.focal)
-    uv, weight = numpy(solved.uv), numpy(solved.weight)
+    uv, weight = tensor_to_numpy(solved.uv), tensor_to_numpy(solved.weight)
     threshold = _AGREEMENT_NOISES * options.noise_px
     seen = weight > 0
     fitted = seen & (reprojection_errors(points, uv, projections) <= threshold)
@@ -580,17 +580,15 @@ def _point_tie(information: torch.Tensor, weight: torch.Tensor, options: RefineO
 def _projections(cam_rot: torch.Tensor, cam_pos: torch.Tensor, focal: torch.Tensor) -> np.ndarray:
     """``(K, P, 3, 4)`` float64 projection matrices in image units (principal point at 0) of ``K``
     cameras with ``P`` poses each (``(K, P, 3, 3)`` world-from-camera, ``(K, P, 3)`` centres, ``(K,)`` focal)."""
-    numpy = lambda x: x.detach().double().cpu().numpy()  # noqa: E731
     views, poses = cam_rot.shape[:2]
-    return projection_matrices(numpy(cam_rot), numpy(cam_pos), np.repeat(numpy(focal)[:, None], poses, axis=1),
+    return projection_matrices(tensor_to_numpy(cam_rot), tensor_to_numpy(cam_pos), np.repeat(tensor_to_numpy(focal)[:, None], poses, axis=1),
                                np.zeros((views, poses, 2)))
 
 
 def _triangulated(problem: _Problem) -> torch.Tensor:
     """``(T, N, 3)`` float64 linear triangulation of the input joints through the problem's
     cameras (image units: the principal point at 0; NaN where fewer than two views see a joint)."""
-    numpy = lambda x: x.detach().double().cpu().numpy()  # noqa: E731
-    points = triangulate(numpy(problem.uv), numpy(problem.weight), _projections(problem.cam_rot0, problem.cam_pos0, problem.focal0))
+    points = triangulate(tensor_to_numpy(problem.uv), tensor_to_numpy(problem.weight), _projections(problem.cam_rot0, problem.cam_pos0, problem.focal0))
     return torch.as_tensor(points, device=problem.uv.device)
 
 
@@ -1021,7 +1019,7 @@ def _facing_doubt(turned: np.ndarray, focal: np.ndarray, start_focal: np.ndarray
     reprojection error (``refined_px``, pixels) is not clearly below the network's own (``raw_px``):
     a network that read the view back to front misfits its 2D badly; one whose reading the 2D fits
     about as well was right, and the refined camera of that view is a wrong solution (seen on a
-    synthetic moving rig: one view 107 degrees away, 15 px against the network's 16).
+    synthetic moving rig: one view turned over 100 degrees, fitted no better than by the network).
     """
     limit = options.max_root_deviation_deg
     judged = np.flatnonzero(np.isfinite(turned))

@@ -28,7 +28,6 @@ def require_extra(module: str, path: str | Path | None = None) -> None:
     import warnings
 
     os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
-    os.environ.setdefault("GLOG_minloglevel", "2")
     warnings.filterwarnings("ignore", message="SymbolDatabase.GetPrototype", category=UserWarning)
     try:
         importlib.import_module(module)
