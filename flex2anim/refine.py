@@ -1097,7 +1097,7 @@ def _probes(answer: NetworkAnswer, uv: np.ndarray, confidence: np.ndarray, pixel
     window = slice(begin, begin + PROBE_FRAMES)
     found = []
     for index, static in enumerate(statics):
-        if any(_same_cameras(static, statics[earlier]) for earlier in range(index)):
+        if any(_same_cameras(_static_cameras(static), _static_cameras(statics[earlier])) for earlier in range(index)):
             continue  # the same basin as a start already probed
         start = replace(answer, bone_lengths=static.bones0.double().cpu().numpy())
         fit = _calibrated(_window_problem(
@@ -1109,12 +1109,27 @@ def _probes(answer: NetworkAnswer, uv: np.ndarray, confidence: np.ndarray, pixel
     return sorted(found, key=lambda probe: _calibration_cost(probe.fit, options))
 
 
-def _same_cameras(a: _Problem, b: _Problem, degrees: float = 1.0, focal_ratio: float = 1.02) -> bool:
-    """Whether two static calibrations found the same cameras: every view within ``degrees`` and its
-    focal length within ``focal_ratio``."""
-    turn = rotation_angle_deg(a.cam_rot0.double().cpu().numpy(), b.cam_rot0.double().cpu().numpy())
-    ratio = (a.focal0 / b.focal0).double().cpu().numpy()
-    return bool(np.all(turn <= degrees) and np.all(np.abs(np.log(ratio)) <= np.log(focal_ratio)))
+def _same_cameras(a: tuple[np.ndarray, np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray, np.ndarray],
+                  degrees: float = 1.0, focal_ratio: float = 1.02, distance_ratio: float = 0.02) -> bool:
+    """Whether two static calibrations ``(rotations (K, 3, 3) world-from-camera, centres (K, 3), focal
+    lengths (K,))`` found the same cameras up to the choice of world frame (the gauge: one rigid motion
+    of everything changes no reprojection): every view's rotation relative to view 0 within
+    ``degrees``, its centre in view 0's frame within ``distance_ratio`` of the rig's size and its focal
+    length within ``focal_ratio``."""
+    def relative(rot: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return np.swapaxes(rot[:1], -1, -2) @ rot, np.einsum("ji,kj->ki", rot[0], pos - pos[:1])
+
+    (rot_a, pos_a), (rot_b, pos_b) = relative(*a[:2]), relative(*b[:2])
+    size = max(float(np.linalg.norm(pos_a, axis=-1).max()), 1e-6)
+    return bool(np.all(rotation_angle_deg(rot_a, rot_b) <= degrees)
+                and np.all(np.linalg.norm(pos_a - pos_b, axis=-1) <= distance_ratio * size)
+                and np.all(np.abs(np.log(a[2] / b[2])) <= np.log(focal_ratio)))
+
+
+def _static_cameras(problem: _Problem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A static calibration's ``(rotations (K, 3, 3), centres (K, 3), focal lengths (K,))`` float64."""
+    rot, pos, focal = (x.double().cpu().numpy() for x in (problem.cam_rot0[:, 0], problem.cam_pos0[:, 0], problem.focal0))
+    return rot, pos, focal
 
 
 def _static_track(values: torch.Tensor, frames: int) -> np.ndarray:

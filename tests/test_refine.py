@@ -14,7 +14,9 @@ from scipy.spatial.transform import Rotation
 
 from flex2anim.evaluation.synthetic import synthetic_sample
 from flex2anim.inference import RunOptions, image_unit_keypoints, reconstruct_joints
-from flex2anim.refine import NetworkAnswer, RefineOptions, _facing_doubt, _pose_change_mm, body_points, refine
+from flex2anim.refine import (
+    NetworkAnswer, RefineOptions, _facing_doubt, _pose_change_mm, _same_cameras, body_points, refine,
+)
 from flex2anim.rotations import rotvec_to_matrix
 from flex2anim.skeleton import INPUT_INDICES
 
@@ -205,6 +207,25 @@ def test_one_view_turned_far_from_a_reading_that_fits_it_as_well_is_a_wrong_solu
     assert doubt is not None and "view 2 107 degrees" in doubt and "16 px against 15" in doubt
     assert _facing_doubt(np.array([13.0, 6.0, 80.0, 26.0]), np.ones(4), start, np.array([14.0, 15.0, 15.0, 35.0]),
                          np.array([29.0, 56.0, 16.0, 80.0]), options) is None
+
+
+def test_two_calibrations_one_rigid_motion_apart_are_the_same_cameras() -> None:
+    """The world frame is a gauge: a rig moved and turned as a whole is the same calibration (its second
+    probe is skipped); one view turned 2 degrees, moved 30 cm or zoomed 5 % is another."""
+    rot = Rotation.random(4, random_state=1).as_matrix()
+    angles = np.radians([0.0, 80.0, 170.0, 260.0])
+    pos = 3.0 * np.stack([np.sin(angles), np.zeros(4), -np.cos(angles)], -1)  # a ring 6 m across
+    focal = np.array([0.9, 1.0, 1.1, 0.8])
+    turn = Rotation.from_rotvec([0.05, 0.12, -0.03]).as_matrix()  # 7.6 degrees
+    moved = (turn @ rot, pos @ turn.T + np.array([0.4, -0.2, 1.0]), focal)
+    assert _same_cameras((rot, pos, focal), moved)
+    one_turned = moved[0].copy()
+    one_turned[2] = one_turned[2] @ Rotation.from_rotvec([0.0, np.radians(2.0), 0.0]).as_matrix()
+    assert not _same_cameras((rot, pos, focal), (one_turned, moved[1], focal))
+    one_moved = moved[1].copy()
+    one_moved[3] += np.array([0.3, 0.0, 0.0])
+    assert not _same_cameras((rot, pos, focal), (moved[0], one_moved, focal))
+    assert not _same_cameras((rot, pos, focal), (moved[0], moved[1], focal * np.array([1.0, 1.0, 1.05, 1.0])))
 
 
 def test_the_pose_change_ignores_scale_and_facing_and_rejects_a_fit_far_from_the_network() -> None:
