@@ -810,8 +810,13 @@ def _refine(
         # Further starts, each kept when it explains the 2D better: from the 2D alone (essential
         # matrices; the network's relative cameras can be far off: a view it reads back to front, wide
         # baselines), and from the cameras the caller gave.
+        # The 2D's start is skipped where the network's start already explains every view within the
+        # expected noise (another basin could fit no better).
+        explained = bool(np.all(_medians_px(_point_residuals(problem), weights, pixel_scale)
+                                <= options.noise_px * np.asarray(pixel_scale)))
         starts = [("the 2D alone (epipolar geometry)",
-                   _epipolar_cameras(uv[:, sub], weights, focal, reference, answer.bone_lengths, options.noise_px)),
+                   None if explained else _epipolar_cameras(uv[:, sub], weights, focal, reference, answer.bone_lengths,
+                                                            options.noise_px)),
                   ("the cameras given", cameras)]
         sub_frames = len(sub_answer.reliable[0])
         candidates: list[tuple[str | None, _Problem]] = [(None, problem)]
@@ -1087,7 +1092,7 @@ def _probes(answer: NetworkAnswer, uv: np.ndarray, confidence: np.ndarray, pixel
             deadline: float | None, device: torch.device) -> list[_Probe]:
     """The middle :data:`PROBE_FRAMES` frames calibrated with the views that may move moving, from
     each static calibration of ``statics`` (cameras, focal and bone lengths; one that found the same
-    cameras as an earlier one is skipped), best fit first (:func:`_calibration_cost`). Empty when
+    cameras as an earlier one, up to the world frame, is skipped), best fit first (:func:`_calibration_cost`). Empty when
     no view may move or the clip is too short."""
     views, frames = uv.shape[:2]
     may_move = np.array([r != "static" for r in rigs])

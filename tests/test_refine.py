@@ -132,6 +132,32 @@ def test_a_static_rig_comes_out_static() -> None:
     assert spread.max() < 0.01
 
 
+def test_a_view_the_network_reads_back_to_front_is_calibrated_from_the_2d_alone(monkeypatch) -> None:
+    """The network's start explains every view within the noise: the 2D's start is not computed. With
+    one view's reading turned 180 degrees the network's start cannot explain it, and the start from the
+    essential matrices is computed and kept."""
+    import flex2anim.refine as refine_module
+
+    sample, truth, focal = _truth(4)
+    size = sample["image_size"].astype(np.float64)
+    keypoints = image_unit_keypoints(sample["keypoints_px"], size[:, 0], size[:, 1])
+    options = RefineOptions(rig="static", focal_fixed=True)
+    calls: list[int] = []
+    epipolar = refine_module._epipolar_cameras
+    monkeypatch.setattr(refine_module, "_epipolar_cameras", lambda *a, **k: calls.append(1) or epipolar(*a, **k))
+    start = _perturbed(truth, np.random.default_rng(5), 4.0)
+    kept = refine(start, keypoints, size.max(-1), 30.0, focal, 0, options)
+    assert kept.refined and not calls and not any("2D alone" in note for note in kept.notes)
+    misread = replace(start, root_rotations=start.root_rotations.copy())
+    misread.root_rotations[2] = Rotation.from_rotvec([0.0, np.pi, 0.0]).as_matrix() @ misread.root_rotations[2]
+    result = refine(misread, keypoints, size.max(-1), 30.0, focal, 0, options)
+    assert calls and any("the start from the 2D alone" in note for note in result.notes)
+    assert result.refined and np.all(result.reprojection_px < 2.0)
+    world_from_cam = sample["camera_rotations"][:, 0]
+    relative = result.camera_rotations[0, 0].T @ result.camera_rotations[2, 0]
+    assert _angle(world_from_cam[0].T @ world_from_cam[2], relative) < 0.5
+
+
 def test_a_view_of_the_wrong_person_is_flagged() -> None:
     sample, truth, focal = _truth(4, views=4)
     other = synthetic_sample(np.random.default_rng(99), 4, FRAMES)
