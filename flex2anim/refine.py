@@ -810,10 +810,11 @@ def _refine(
         # Further starts, each kept when it explains the 2D better: from the 2D alone (essential
         # matrices; the network's relative cameras can be far off: a view it reads back to front, wide
         # baselines), and from the cameras the caller gave.
-        # The 2D's start is skipped where the network's start already explains every view within the
-        # expected noise (another basin could fit no better).
-        explained = bool(np.all(_medians_px(_point_residuals(problem), weights, pixel_scale)
-                                <= options.noise_px * np.asarray(pixel_scale)))
+        # The 2D's start is skipped where the network's start already explains every one of three or
+        # more views within the expected noise (another basin could fit no better; two views leave a
+        # wrong basin room to fit them, and their essential matrix is the whole relative pose).
+        explained = views >= 3 and bool(np.all(_medians_px(_point_residuals(problem), weights, pixel_scale)
+                                               <= options.noise_px * np.asarray(pixel_scale)))
         starts = [("the 2D alone (epipolar geometry)",
                    None if explained else _epipolar_cameras(uv[:, sub], weights, focal, reference, answer.bone_lengths,
                                                             options.noise_px)),
