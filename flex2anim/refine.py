@@ -809,10 +809,10 @@ def _refine(
         problem = _calibrated(problem, options, deadline)
         # Further starts, each kept when it explains the 2D better: from the 2D alone (essential
         # matrices; the network's relative cameras can be far off: a view it reads back to front, wide
-        # baselines), and from the cameras the caller gave.
-        # The 2D's start is skipped where the network's start already explains every one of three or
-        # more views within the expected noise (another basin could fit no better; two views leave a
-        # wrong basin room to fit them, and their essential matrix is the whole relative pose).
+        # baselines), and from the cameras the caller gave. The 2D's start is skipped where the
+        # network's already explains every one of three or more views within the expected noise
+        # (another basin could fit no better; two views leave a wrong basin room to fit them both,
+        # and their essential matrix is their whole relative pose).
         explained = views >= 3 and bool(np.all(_medians_px(_point_residuals(problem), weights, pixel_scale)
                                                <= options.noise_px * np.asarray(pixel_scale)))
         starts = [("the 2D alone (epipolar geometry)",
@@ -1134,8 +1134,7 @@ def _same_cameras(a: tuple[np.ndarray, np.ndarray, np.ndarray], b: tuple[np.ndar
 
 def _static_cameras(problem: _Problem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A static calibration's ``(rotations (K, 3, 3), centres (K, 3), focal lengths (K,))`` float64."""
-    rot, pos, focal = (x.double().cpu().numpy() for x in (problem.cam_rot0[:, 0], problem.cam_pos0[:, 0], problem.focal0))
-    return rot, pos, focal
+    return tensor_to_numpy(problem.cam_rot0[:, 0]), tensor_to_numpy(problem.cam_pos0[:, 0]), tensor_to_numpy(problem.focal0)
 
 
 def _static_track(values: torch.Tensor, frames: int) -> np.ndarray:
