@@ -22,6 +22,7 @@ import torch
 from scipy.ndimage import median_filter
 from scipy.spatial.transform import Rotation, Slerp
 
+from flex2anim.arrays import tensor_to_numpy
 from flex2anim.cleanup import CleanupOptions, contact_labels, lift_above_floor, remove_foot_skate, smooth_motion_rotations
 from flex2anim.errors import InputError
 from flex2anim.floor import sole_heights
@@ -205,7 +206,7 @@ def predict(
             depth[:, core_start:core_end] = out.root_depth[0, :, crop].float().cpu().numpy()
             contacts[core_start:core_end] = out.contacts[0, crop].float().cpu().numpy()
             weight = (core_end - core_start) * max(float(confidence[core_start:core_end].mean()), 1e-6)
-            bone_sum += weight * out.bone_lengths[0].double().cpu().numpy()
+            bone_sum += weight * tensor_to_numpy(out.bone_lengths[0])
             weight_sum += weight
             if progress is not None:
                 progress(core_end - core_start)

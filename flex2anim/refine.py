@@ -456,7 +456,7 @@ def _calibrated(problem: _Problem, options: RefineOptions, deadline: float | Non
         # The world root follows: each frame's network body aligned with the calibrated points.
         root_rot, root_pos = _align_bodies(body[:, list(INPUT_INDICES)], points, problem.weight.sum(0))
         local = _swing_to_points(problem.local0, bones, root_rot, root_pos, points)
-    global0 = torch.as_tensor(root_frame_rotations(local.double().cpu().numpy()), dtype=local.dtype, device=local.device)
+    global0 = torch.as_tensor(root_frame_rotations(tensor_to_numpy(local)), dtype=local.dtype, device=local.device)
     return replace(problem, cam_rot0=cam_rot, cam_pos0=cam_pos, focal0=focal, bones0=bones, root_rot0=root_rot,
                    root_pos0=root_pos, points=points, point_tie=tie, precision=precision, local0=local, global0=global0)
 
@@ -841,10 +841,10 @@ def _refine(
             """Start ``index``'s static cameras into ``cam_rot``, ``cam_pos``: its label, calibration,
             focal lengths and answer (with its bone lengths)."""
             label, calibration = candidates[index]
-            cam_rot[:] = calibration.cam_rot0.double().cpu().numpy()
-            cam_pos[:] = calibration.cam_pos0.double().cpu().numpy()
-            bones = calibration.bones0.double().cpu().numpy()
-            return label, calibration, calibration.focal0.double().cpu().numpy(), replace(network, bone_lengths=bones)
+            cam_rot[:] = tensor_to_numpy(calibration.cam_rot0)
+            cam_pos[:] = tensor_to_numpy(calibration.cam_pos0)
+            bones = tensor_to_numpy(calibration.bones0)
+            return label, calibration, tensor_to_numpy(calibration.focal0), replace(network, bone_lengths=bones)
 
         chosen, problem, focal, answer = adopt(0)
         decided, why, probed = np.zeros(views, dtype=bool), (), None
@@ -1057,7 +1057,7 @@ def _point_residuals(problem: _Problem) -> np.ndarray:
     """``(K, T, N)`` squared reprojection errors (image units) of the calibration stage's joints."""
     with torch.no_grad():
         uv = project(world_to_camera(problem.points[None], problem.cam_rot0, problem.cam_pos0), problem.focal0[:, None])
-        return ((uv - problem.uv) ** 2).sum(-1).double().cpu().numpy()
+        return tensor_to_numpy(((uv - problem.uv) ** 2).sum(-1))
 
 
 #: ``auto``: frames of the probe window on which each view is calibrated both static and moving.
@@ -1093,8 +1093,8 @@ def _probes(answer: NetworkAnswer, uv: np.ndarray, confidence: np.ndarray, pixel
             deadline: float | None, device: torch.device) -> list[_Probe]:
     """The middle :data:`PROBE_FRAMES` frames calibrated with the views that may move moving, from
     each static calibration of ``statics`` (cameras, focal and bone lengths; one that found the same
-    cameras as an earlier one, up to the world frame, is skipped), best fit first (:func:`_calibration_cost`). Empty when
-    no view may move or the clip is too short."""
+    cameras as an earlier one, up to the world frame, is skipped), best fit first
+    (:func:`_calibration_cost`). Empty when no view may move or the clip is too short."""
     views, frames = uv.shape[:2]
     may_move = np.array([r != "static" for r in rigs])
     if not may_move.any() or frames < 3:
@@ -1102,14 +1102,15 @@ def _probes(answer: NetworkAnswer, uv: np.ndarray, confidence: np.ndarray, pixel
     begin = max(0, (frames - PROBE_FRAMES) // 2)
     window = slice(begin, begin + PROBE_FRAMES)
     found = []
+    cameras = [_static_cameras(static) for static in statics]
     for index, static in enumerate(statics):
-        if any(_same_cameras(_static_cameras(static), _static_cameras(statics[earlier])) for earlier in range(index)):
+        if any(_same_cameras(cameras[index], cameras[earlier]) for earlier in range(index)):
             continue  # the same basin as a start already probed
-        start = replace(answer, bone_lengths=static.bones0.double().cpu().numpy())
+        start = replace(answer, bone_lengths=tensor_to_numpy(static.bones0))
         fit = _calibrated(_window_problem(
             _slice_answer(start, window), uv[:, window], confidence[:, window], pixel_scale,
             _static_track(static.cam_rot0, frames)[:, window], _static_track(static.cam_pos0, frames)[:, window],
-            static.focal0.double().cpu().numpy(), may_move, fps, device, np.ones(views)),
+            tensor_to_numpy(static.focal0), may_move, fps, device, np.ones(views)),
             options, deadline, recalibrate=True)
         found.append(_Probe(window, index, fit, _medians_px(_point_residuals(fit), confidence[:, window], pixel_scale)))
     return sorted(found, key=lambda probe: _calibration_cost(probe.fit, options))
@@ -1123,7 +1124,7 @@ def _same_cameras(a: tuple[np.ndarray, np.ndarray, np.ndarray], b: tuple[np.ndar
     ``degrees``, its centre in view 0's frame within ``distance_ratio`` of the rig's size and its focal
     length within ``focal_ratio``."""
     def relative(rot: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return np.swapaxes(rot[:1], -1, -2) @ rot, np.einsum("ji,kj->ki", rot[0], pos - pos[:1])
+        return np.swapaxes(rot[:1], -1, -2) @ rot, world_to_camera(pos, rot[0], pos[0])
 
     (rot_a, pos_a), (rot_b, pos_b) = relative(*a[:2]), relative(*b[:2])
     size = max(float(np.linalg.norm(pos_a, axis=-1).max()), 1e-6)
@@ -1139,7 +1140,7 @@ def _static_cameras(problem: _Problem) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 def _static_track(values: torch.Tensor, frames: int) -> np.ndarray:
     """``(K, 1, ...)`` static camera values as ``(K, frames, ...)`` float64."""
-    array = values.double().cpu().numpy()
+    array = tensor_to_numpy(values)
     return np.broadcast_to(array, (array.shape[0], frames) + array.shape[2:]).copy()
 
 
@@ -1318,17 +1319,17 @@ def _fit_body(problem: _Problem, options: RefineOptions, deadline: float | None,
     params = _optimise(problem, options, deadline, free_bones=free_bones)
     with torch.no_grad():
         state = _state(params, problem)
-        squared = _reprojection(state, problem).double().cpu().numpy()
-        cam_rot_out = state["cam_rot"].double().cpu().numpy()
-        cam_pos_out = state["cam_pos"].double().cpu().numpy()
-        root_rot = state["root_rot"].double().cpu().numpy()
-        root_pos = state["root_pos"].double().cpu().numpy()
+        squared = tensor_to_numpy(_reprojection(state, problem))
+        cam_rot_out = tensor_to_numpy(state["cam_rot"])
+        cam_pos_out = tensor_to_numpy(state["cam_pos"])
+        root_rot = tensor_to_numpy(state["root_rot"])
+        root_pos = tensor_to_numpy(state["root_pos"])
     full_rot = np.broadcast_to(cam_rot_out, (len(moving), frames, 3, 3))
     full_pos = np.broadcast_to(cam_pos_out, (len(moving), frames, 3))
     root_rot_cam, root_pos_cam = cameras_to_root_tracks(full_rot, full_pos, root_rot[None], root_pos[None])
     return {
-        "local": state["local"].double().cpu().numpy(), "bones": state["bones"].double().cpu().numpy(),
-        "focal": state["focal"].double().cpu().numpy(), "cam_rot": cam_rot_out, "cam_pos": cam_pos_out,
+        "local": tensor_to_numpy(state["local"]), "bones": tensor_to_numpy(state["bones"]),
+        "focal": tensor_to_numpy(state["focal"]), "cam_rot": cam_rot_out, "cam_pos": cam_pos_out,
         "root_rot_cam": root_rot_cam, "root_pos_cam": root_pos_cam, "squared": squared,
     }
 

@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING, Callable, Sequence
 import numpy as np
 import torch
 
+from flex2anim.arrays import tensor_to_numpy
 from flex2anim.camera import camera_to_world, world_to_camera
 from flex2anim.evaluation import metrics
 from flex2anim.evaluation.camera_perturbation import perturb_cameras
@@ -206,13 +207,13 @@ def flex_method(model: torch.nn.Module, device: torch.device | str = "cpu", firs
         focal = np.asarray(sample["focal_px"], dtype=np.float64)[:views] / np.asarray(sample["image_size"], dtype=np.float64)[:views].max(-1)[:, None]
         with torch.inference_mode():
             out = model(inputs, mask)
-            relative = out.points_camera()[0].double().cpu().numpy()[:, :, _EVAL]
-            root = out.root_positions(inputs, torch.as_tensor(focal[None], device=device))[0].double().cpu().numpy()
+            relative = tensor_to_numpy(out.points_camera()[0])[:, :, _EVAL]
+            root = tensor_to_numpy(out.root_positions(inputs, torch.as_tensor(focal[None], device=device))[0])
         seconds = time.perf_counter() - start
         return MethodOutput(
             relative + root[:, :, None],
-            out.contacts[0].double().cpu().numpy(),
-            out.root_rotations[0].double().cpu().numpy(),
+            tensor_to_numpy(out.contacts[0]),
+            tensor_to_numpy(out.root_rotations[0]),
             seconds,
         )
 
