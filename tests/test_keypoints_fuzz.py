@@ -11,12 +11,14 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from flex2anim.errors import InputError
 from flex2anim.keypoints import load_keypoints
+from flex2anim.keypoints.project_json import _joint, _well_formed
 
 REPO = Path(__file__).resolve().parents[1]
 FIXTURES = REPO / "tests" / "fixtures" / "keypoints"
@@ -125,3 +127,17 @@ def test_mutated_mediapipe_csv_gives_a_clip_or_an_input_error(data: st.DataObjec
         path = Path(tmp) / "pose.csv"
         path.write_text("\n".join(lines) + "\n")
         _load([path], data.draw)
+
+
+@settings(max_examples=4 * EXAMPLES, deadline=None)
+@given(data=st.data())
+def test_project_json_read_at_once_gives_what_joint_by_joint_gives(data: st.DataObject) -> None:
+    """The project reader's fast path (the whole view in one array) either declines a mutated view
+    or reads exactly the values the careful joint-by-joint path reads."""
+    frames: Any = [[[10.0 * j, 20.5, 0.9], None, [3, 4, 0]] for j in range(3)]
+    assert np.array_equal(_well_formed(frames, 3), [[[10.0 * j, 20.5, 0.9], [0, 0, 0], [0, 0, 0]] for j in range(3)])
+    frames = _mutate(frames, data.draw)
+    fast = _well_formed(frames, 3) if isinstance(frames, list) else None
+    if fast is not None:
+        careful = [[_joint(joint, "v", t, j, Path("v.json")) for j, joint in enumerate(frame)] for t, frame in enumerate(frames)]
+        assert np.array_equal(fast, np.array(careful, dtype=np.float64))
