@@ -314,30 +314,73 @@ class _Problem:
     precision: torch.Tensor | None = None  # (K,) data weight of each view in the body fit (1: the expected noise)
 
 
+#: Knot spacing of the body fit's coarse corrections, frames, and the share of a knot's value they
+#: add (:class:`_Parameters`).
+COARSE_STRIDE = 8
+COARSE_SCALE = 0.25
+
+
+def _hat_basis(frames: int, stride: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """``(frames, C)`` linear interpolation in time from ``C`` knots every ``stride`` frames (the last
+    frame a knot too): column ``c`` is the hat function of knot ``c``."""
+    knots = np.unique(np.r_[np.arange(0, frames, stride), frames - 1])
+    basis = np.zeros((frames, len(knots)))
+    if len(knots) == 1:
+        basis[:, 0] = 1.0
+    else:
+        t = np.arange(frames)
+        left = np.clip(np.searchsorted(knots, t, side="right") - 1, 0, len(knots) - 2)
+        share = (t - knots[left]) / (knots[left + 1] - knots[left])
+        basis[t, left], basis[t, left + 1] = 1.0 - share, share
+    return torch.as_tensor(basis, dtype=dtype, device=device)
+
+
 class _Parameters(torch.nn.Module):
-    """The free variables: corrections of every initial value."""
+    """The free variables: corrections of every initial value.
+
+    Each per-frame correction (joint rotations, root rotation and position) is its own value plus a
+    linear interpolation of values at knots every :data:`COARSE_STRIDE` frames, times
+    :data:`COARSE_SCALE`. The objective is the same, but first-order steps then move its slow, smooth
+    modes (neighbouring frames are coupled by the acceleration prior, and plain per-frame steps
+    diffuse a correction along the clip a frame at a time) far faster: on the shipped example 120
+    Adam steps reach the objective about 220 plain ones do. At full scale (a knot's step as large as
+    a frame's) they reach a little more, but the smooth modes then take double steps and overshoot:
+    in a 24-frame clip a root rotation was 3.2 degrees off in one frame after 120 steps (1.5 converged).
+    """
 
     def __init__(self, problem: _Problem) -> None:
         super().__init__()
         frames, joints = problem.local0.shape[:2]
-        zeros = lambda *shape: torch.nn.Parameter(torch.zeros(*shape, dtype=problem.uv.dtype, device=problem.uv.device))  # noqa: E731
-        self.local = zeros(frames, joints - 1, 3)
+        dtype, device = problem.uv.dtype, problem.uv.device
+        zeros = lambda *shape: torch.nn.Parameter(torch.zeros(*shape, dtype=dtype, device=device))  # noqa: E731
+        self.local_fine = zeros(frames, joints - 1, 3)
         self.bones = zeros(NUM_BONES)
-        self.root_rot = zeros(frames, 3)
-        self.root_pos = zeros(frames, 3)
+        self.root_rot_fine = zeros(frames, 3)
+        self.root_pos_fine = zeros(frames, 3)
+        self.basis = _hat_basis(frames, COARSE_STRIDE, dtype, device)
+        self.coarse = zeros(self.basis.shape[1], 3 * joints + 3)
+
+    def corrections(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(local (T, J - 1, 3), root rotation (T, 3), root position (T, 3))`` axis-angle and metre
+        corrections, fine plus coarse."""
+        smooth = self.basis @ self.coarse * COARSE_SCALE
+        frames = smooth.shape[0]
+        return (self.local_fine + smooth[:, :-6].reshape(frames, -1, 3), self.root_rot_fine + smooth[:, -6:-3],
+                self.root_pos_fine + smooth[:, -3:])
 
 
 def _state(params: _Parameters, problem: _Problem) -> dict[str, torch.Tensor]:
     """The current rotations, lengths and points, and the (calibrated, fixed) cameras."""
     # Corrections of each joint's rotation in the root frame (better conditioned than local corrections,
     # which swing a whole limb); the local rotations follow as parent^T @ joint.
+    local_fix, root_rot_fix, root_pos_fix = params.corrections()
     eye = torch.eye(3, dtype=problem.uv.dtype, device=problem.uv.device).expand(problem.global0.shape[0], 1, 3, 3)
-    global_rot = torch.cat([eye, problem.global0[:, 1:] @ rotvec_to_matrix(params.local)], dim=1)
+    global_rot = torch.cat([eye, problem.global0[:, 1:] @ rotvec_to_matrix(local_fix)], dim=1)
     parents = global_rot.index_select(1, torch.as_tensor(PARENTS[1:], device=global_rot.device))
     local = torch.cat([problem.local0[:, :1], parents.transpose(-1, -2) @ global_rot[:, 1:]], dim=1)
     bones = problem.bones0 * torch.exp(params.bones - params.bones.mean())
-    root_rot = problem.root_rot0 @ rotvec_to_matrix(params.root_rot)
-    root_pos = problem.root_pos0 + params.root_pos
+    root_rot = problem.root_rot0 @ rotvec_to_matrix(root_rot_fix)
+    root_pos = problem.root_pos0 + root_pos_fix
     # The root-frame points straight from the root-frame rotations (what body_points(local, bones) gives).
     offsets = bone_lengths_to_offsets(bones)
     joints = global_rotations_to_positions(global_rot, offsets[:NUM_JOINTS], PARENTS)
@@ -345,7 +388,8 @@ def _state(params: _Parameters, problem: _Problem) -> dict[str, torch.Tensor]:
     world = body @ root_rot.transpose(-1, -2) + root_pos[:, None]
     inputs = world.index_select(1, torch.as_tensor(INPUT_INDICES, device=world.device))
     return {"local": local, "bones": bones, "root_rot": root_rot, "root_pos": root_pos, "cam_rot": problem.cam_rot0,
-            "cam_pos": problem.cam_pos0, "focal": problem.focal0, "world": world, "inputs": inputs}
+            "cam_pos": problem.cam_pos0, "focal": problem.focal0, "world": world, "inputs": inputs,
+            "root_rot_fix": root_rot_fix, "root_pos_fix": root_pos_fix}
 
 
 def _reprojection(state: dict[str, torch.Tensor], problem: _Problem) -> torch.Tensor:
@@ -393,7 +437,7 @@ def _objective(params: _Parameters, problem: _Problem, options: RefineOptions, r
         near = state["inputs"] - problem.points
         prior = prior + torch.einsum("tni,tnij,tnj->", near, problem.point_tie, near)
     # The gauge: the world root on average where it started.
-    gauge = (params.root_rot.mean(0) ** 2).sum() + (params.root_pos.mean(0) ** 2).sum()
+    gauge = (state["root_rot_fix"].mean(0) ** 2).sum() + (state["root_pos_fix"].mean(0) ** 2).sum()
     return (data + prior) / frames + 1e3 * gauge
 
 
