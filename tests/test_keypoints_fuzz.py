@@ -140,4 +140,4 @@ def test_project_json_read_at_once_gives_what_joint_by_joint_gives(data: st.Data
     fast = _well_formed(frames, 3) if isinstance(frames, list) else None
     if fast is not None:
         careful = [[_joint(joint, "v", t, j, Path("v.json")) for j, joint in enumerate(frame)] for t, frame in enumerate(frames)]
-        assert np.array_equal(fast, np.array(careful, dtype=np.float64))
+        assert np.array_equal(fast, np.array(careful, dtype=np.float64).reshape(len(frames), 3, 3))
