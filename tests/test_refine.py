@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation
 from flex2anim.evaluation.synthetic import synthetic_sample
 from flex2anim.inference import RunOptions, image_unit_keypoints, reconstruct_joints
 from flex2anim.refine import (
-    NetworkAnswer, RefineOptions, _facing_doubt, _pose_change_mm, _same_cameras, body_points, refine,
+    NetworkAnswer, RefineOptions, _facing_doubt, _hat_basis, _pose_change_mm, _same_cameras, body_points, refine,
 )
 from flex2anim.rotations import rotvec_to_matrix
 from flex2anim.skeleton import INPUT_INDICES
@@ -411,3 +411,16 @@ def test_a_joint_caught_by_an_outlier_view_returns_to_the_views_that_agree() -> 
     # Where the bundle's joint is the one the views agree on, nothing moves.
     kept = _agreed_points(replace(solved, points=t(track)), RefineOptions()).numpy()
     np.testing.assert_array_equal(kept, track)
+
+
+@pytest.mark.parametrize("frames", [1, 2, 8, 9, 24, 101])
+def test_coarse_corrections_interpolate_their_knots_linearly(frames: int) -> None:
+    """The body fit's coarse basis: every frame a convex mix of at most two neighbouring knots, each
+    knot (every 8th frame and the last) itself, values linear in between."""
+    basis = _hat_basis(frames, 8, torch.float64, torch.device("cpu")).numpy()
+    knots = sorted(set(range(0, frames, 8)) | {frames - 1})
+    assert basis.shape == (frames, len(knots))
+    assert np.allclose(basis.sum(1), 1.0) and (basis >= 0).all() and ((basis > 0).sum(1) <= 2).all()
+    assert np.allclose(basis[knots], np.eye(len(knots)))
+    values = np.random.default_rng(0).normal(size=len(knots))
+    assert np.allclose(basis @ values, np.interp(np.arange(frames), knots, values))

@@ -101,7 +101,7 @@ def _well_formed(frames: list, count: int) -> np.ndarray | None:
     """``(T, count, 3)`` keypoints of parsed ``frames`` read at once where every frame is a list of
     ``count`` joints, each ``null`` or ``[x, y, c]`` of finite numbers (what the project writes);
     ``None`` otherwise (:func:`_joint` then names what is wrong). The same values as reading joint
-    by joint, about twenty times faster."""
+    by joint, about ten times faster (4 views x 1,000 frames: 0.04 s against 0.33 s)."""
     if set(map(type, frames)) - {list} or set(map(len, frames)) - {count}:
         return None
     joints = [_MISSING if joint is None else joint for joint in chain.from_iterable(frames)]
