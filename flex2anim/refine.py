@@ -324,14 +324,7 @@ def _hat_basis(frames: int, stride: int, dtype: torch.dtype, device: torch.devic
     """``(frames, C)`` linear interpolation in time from ``C`` knots every ``stride`` frames (the last
     frame a knot too): column ``c`` is the hat function of knot ``c``."""
     knots = np.unique(np.r_[np.arange(0, frames, stride), frames - 1])
-    basis = np.zeros((frames, len(knots)))
-    if len(knots) == 1:
-        basis[:, 0] = 1.0
-    else:
-        t = np.arange(frames)
-        left = np.clip(np.searchsorted(knots, t, side="right") - 1, 0, len(knots) - 2)
-        share = (t - knots[left]) / (knots[left + 1] - knots[left])
-        basis[t, left], basis[t, left + 1] = 1.0 - share, share
+    basis = np.stack([np.interp(np.arange(frames), knots, unit) for unit in np.eye(len(knots))], axis=1)
     return torch.as_tensor(basis, dtype=dtype, device=device)
 
 
@@ -345,7 +338,8 @@ class _Parameters(torch.nn.Module):
     diffuse a correction along the clip a frame at a time) far faster: on the shipped example 120
     Adam steps reach the objective about 220 plain ones do. At full scale (a knot's step as large as
     a frame's) they reach a little more, but the smooth modes then take double steps and overshoot:
-    in a 24-frame clip a root rotation was 3.2 degrees off in one frame after 120 steps (1.5 converged).
+    in the 24-frame clip of ``test_one_view_the_network_misread_does_not_reject_a_fit_the_views_agree_on``
+    a root rotation was 3.2 degrees off in one frame after 120 steps (1.5 converged).
     """
 
     def __init__(self, problem: _Problem) -> None:
