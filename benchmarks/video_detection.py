@@ -268,7 +268,7 @@ def main() -> None:
         frames = min(joints.shape[1], len(reference))
         widths = np.array([s[0] for s in sizes], dtype=float)
         heights = np.array([s[1] for s in sizes], dtype=float)
-        raw_pa = limb_scores(flex_limb_points(model, joints[:, :frames], widths, heights, openpose.fps),
+        raw_pa = limb_scores(flex_limb_points(model, joints[:, :frames], widths, heights, openpose.fps)[0],
                              reference[:frames], calibration)[0]
         refined, result = flex_refined_limb_points(model, joints[:, :frames], widths, heights, openpose.fps)
         refined_pa = limb_scores(refined, reference[:frames], calibration)[0]

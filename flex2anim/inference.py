@@ -500,7 +500,8 @@ def reconstruct_joints(
             options.refine, device="cpu", progress=progress,
         )
         answer = replace(answer, local_rotations=refinement.local_rotations, bone_lengths=refinement.bone_lengths,
-                         root_rotations=refinement.root_rotations, root_positions=refinement.root_positions)
+                         root_rotations=refinement.root_rotations, root_positions=refinement.root_positions,
+                         contacts=refinement.contacts)
     if options.body_height is not None:
         scale = options.body_height / rest_height(Skeleton.from_bone_lengths(answer.bone_lengths.astype(np.float64)))
         answer, refinement = scaled(answer, scale), None if refinement is None else scaled(refinement, scale)

@@ -17,7 +17,8 @@ bundle adjustment in which the person is the calibration object:
   in all views, perspective projection in image units; priors keeping the joint rotations, the
   per-view root rotations and the bone lengths near the network's; the focal lengths near their
   prior; joint and camera accelerations small; feet with a high contact probability not sliding
-  (static rigs only).
+  (static rigs only; a foot the calibration stage's joints show moving loses its contact, so a
+  network that reads a swinging foot as planted does not pin it: :func:`contacts_given_speeds`).
 * **Stages**: the cameras are calibrated first with the body relaxed to free joints held together by
   rigid bones (Levenberg-Marquardt, :mod:`flex2anim.bundle`; a moving view has a pose per frame), from
   two starts — the network's relative cameras, and the essential matrices of the 2D alone
@@ -51,6 +52,7 @@ from flex2anim.arrays import tensor_to_numpy
 from flex2anim.bundle import (
     BundleProblem, BundleSettings, adjust, geman_mcclure, point_information, smooth_points, squared_errors, view_information,
 )
+from flex2anim.cleanup import foot_speeds
 from flex2anim.camera import cameras_to_root_tracks, project, root_tracks_to_cameras, world_to_camera
 from flex2anim.epipolar import estimate_cameras
 from flex2anim.errors import InputError
@@ -58,7 +60,8 @@ from flex2anim.kinematics import end_site_positions, forward_kinematics, global_
 from flex2anim.rotations import procrustes_align, rotation_angle_deg, rotation_between, rotvec_to_matrix
 from flex2anim.triangulation import consensus_triangulation, projection_matrices, reprojection_errors, triangulate
 from flex2anim.skeleton import (
-    BONE_NAMES, END_SITE_PARENTS, FOOT_JOINTS, INPUT_INDICES, INPUT_POINTS, JOINT_NAMES, NUM_BONES, NUM_JOINTS, PARENTS,
+    BONE_NAMES, END_SITE_PARENTS, FOOT_JOINTS, INPUT_INDICES, INPUT_JOINT_NAMES, INPUT_POINTS, JOINT_NAMES, NUM_BONES,
+    NUM_JOINTS, PARENTS,
     POINT_NAMES, bone_lengths_to_offsets,
 )
 
@@ -198,6 +201,8 @@ class Refinement:
         reprojection_px: ``(K,)`` median reprojection error of the result, pixels.
         raw_reprojection_px: ``(K,)`` the same for the network's own answer (each view with its own root).
         flagged: views that fitted much worse than the others (down-weighted).
+        contacts: ``(T, 2)`` foot contact probabilities (left, right): the network's, less where the
+            calibrated views show the foot moving (:func:`contacts_given_speeds`; static rigs).
         refined: ``False`` when the fit was rejected and the network's answer is returned.
         seconds: time taken.
         notes: one line per decision worth telling the user.
@@ -214,6 +219,7 @@ class Refinement:
     reprojection_px: np.ndarray
     raw_reprojection_px: np.ndarray
     flagged: tuple[int, ...]
+    contacts: np.ndarray
     refined: bool
     seconds: float
     notes: tuple[str, ...] = field(default_factory=tuple)
@@ -495,8 +501,88 @@ def _calibrated(problem: _Problem, options: RefineOptions, deadline: float | Non
         root_rot, root_pos = _align_bodies(body[:, list(INPUT_INDICES)], points, problem.weight.sum(0))
         local = _swing_to_points(problem.local0, bones, root_rot, root_pos, points)
     global0 = torch.as_tensor(root_frame_rotations(tensor_to_numpy(local)), dtype=local.dtype, device=local.device)
-    return replace(problem, cam_rot0=cam_rot, cam_pos0=cam_pos, focal0=focal, bones0=bones, root_rot0=root_rot,
-                   root_pos0=root_pos, points=points, point_tie=tie, precision=precision, local0=local, global0=global0)
+    calibrated = replace(problem, cam_rot0=cam_rot, cam_pos0=cam_pos, focal0=focal, bones0=bones, root_rot0=root_rot,
+                         root_pos0=root_pos, points=points, point_tie=tie, precision=precision, local0=local,
+                         global0=global0)
+    return replace(calibrated, contacts=_measured_contacts(calibrated, options))
+
+
+#: Least spread of a planted foot's measured speed, m/s (a planted foot's joints still roll and
+#: pivot; on the Pose2Sim demo the standing foot measures 0.0-0.3 m/s).
+FOOT_SPEED_NOISE = 0.1
+#: Speed spread of a foot in the air, m/s (a swing reaches 2-5 m/s).
+SWING_SPEED = 1.5
+#: The input joints whose speeds tell whether each foot (left, right) is planted: the ankle (a heel
+#: on the floor) and the big toe (the ball of the foot); either one still is enough.
+FOOT_INPUTS: tuple[tuple[int, int], tuple[int, int]] = (
+    (INPUT_JOINT_NAMES.index("left_ankle"), INPUT_JOINT_NAMES.index("left_big_toe")),
+    (INPUT_JOINT_NAMES.index("right_ankle"), INPUT_JOINT_NAMES.index("right_big_toe")),
+)
+
+
+def contacts_given_speeds(probabilities: np.ndarray, speeds: np.ndarray, noise: np.ndarray | float,
+                          contact_sigma: float, swing: float = SWING_SPEED) -> np.ndarray:
+    """Contact probabilities after measuring the feet's speeds: the network's probability ``p`` as
+    the prior, the posterior ``p r / (p r + 1 - p)`` with ``r`` the likelihood ratio of a foot
+    point's measured 3D velocity in contact (isotropic spread ``sqrt(contact_sigma^2 + noise^2)``)
+    and in the air (spread ``swing``), the largest over the foot's points (one still point is
+    enough), capped at 1: the evidence only takes a contact away (a foot held still in the air is
+    not on the floor).  With ``contact_sigma = noise = 0.1`` a foot measured above about 0.5 m/s
+    loses its contact.
+
+    Args:
+        probabilities: ``(T, F)`` contact probabilities in ``[0, 1]``.
+        speeds: ``(T, F, P)`` measured speeds of each foot's ``P`` points, m/s; NaN where not
+            measured (a foot none of whose points is measured keeps its prior).
+        noise: measurement spread of those speeds, m/s (broadcast to ``speeds``; ``inf``: no evidence).
+        contact_sigma, swing: speed spreads of a planted foot and of one in the air, m/s.
+    """
+    speeds = np.asarray(speeds, dtype=np.float64)
+    p = np.clip(np.asarray(probabilities, dtype=np.float64), 0.0, 1.0)
+    if speeds.ndim != 3 or speeds.shape[:2] != p.shape:
+        raise ValueError(f"speeds must be {p.shape + ('P',)}, got {speeds.shape}")
+    noise = np.broadcast_to(np.asarray(noise, dtype=np.float64), speeds.shape)
+    if not (contact_sigma > 0 and swing > 0 and np.all(noise >= 0)):
+        raise ValueError(f"speed spreads must be positive, got {contact_sigma}, {swing} and noise down to {noise.min()}")
+    planted = np.hypot(contact_sigma, noise)
+    known = np.isfinite(speeds) & (planted < swing)
+    planted = np.where(known, planted, 1.0)
+    v2 = np.where(known, speeds, 0.0) ** 2
+    log_ratio = 3.0 * np.log(swing / planted) - 0.5 * v2 * (1.0 / planted**2 - 1.0 / swing**2)
+    log_ratio = np.where(known, np.minimum(log_ratio, 0.0), -np.inf).max(-1)
+    ratio = np.where(np.isfinite(log_ratio), np.exp(log_ratio), 1.0)
+    return p * ratio / np.maximum(p * ratio + 1.0 - p, 1e-12)
+
+
+def _speed_noise_gain(fps: float) -> float:
+    """Spread of one component of :func:`flex2anim.cleanup.foot_speeds`' velocity per metre of
+    white position noise, s^-1: the norm of its response to a unit step at one frame."""
+    half = int(fps) + 2  # a second either side: past the smoothing kernel's reach
+    impulse = np.zeros((2 * half + 1, 1, 3))
+    impulse[half, 0, 0] = 1.0
+    return float(np.linalg.norm(foot_speeds(impulse, fps)[:, 0]))
+
+
+def _measured_contacts(problem: _Problem, options: RefineOptions) -> torch.Tensor:
+    """``(T, 2)`` the problem's contacts given the speeds of its calibration-stage joints
+    (:func:`contacts_given_speeds`); each joint's speed is as uncertain as the views leave its
+    position (its tie's weakest direction, :func:`_point_tie`, through the speed's smoothing);
+    unchanged where a view moves (the world's drift is then not fixed well enough to tell a foot's
+    speed)."""
+    if problem.points is None or problem.point_tie is None or bool(problem.moving.any()) or problem.uv.shape[1] < 2:
+        return problem.contacts
+    feet = [i for foot in FOOT_INPUTS for i in foot]
+    points = tensor_to_numpy(problem.points[:, feet]).astype(np.float64)  # (T, 4, 3)
+    weakest = tensor_to_numpy(torch.linalg.eigvalsh(problem.point_tie[:, feet].double())[..., 0])  # (T, 4), m^-2
+    with np.errstate(divide="ignore"):
+        spread = np.sqrt(options.point_tie_gain / np.maximum(weakest, 0.0))  # m, where the tie is the views'
+    noise = _speed_noise_gain(problem.fps) * spread
+    speeds = foot_speeds(points, problem.fps)
+    seen = (tensor_to_numpy(problem.weight[:, :, feet]) > 0).sum(0) >= 2
+    speeds = np.where(seen, speeds, np.nan).reshape(-1, len(FOOT_INPUTS), 2)
+    contacts = contacts_given_speeds(tensor_to_numpy(problem.contacts), speeds, noise.reshape(speeds.shape),
+                                     np.hypot(options.contact_sigma, FOOT_SPEED_NOISE))
+    return torch.as_tensor(contacts, dtype=problem.contacts.dtype, device=problem.contacts.device)
 
 
 #: Levenberg-Marquardt schedule of the calibration: robust scales, and steps per scale.
@@ -901,7 +987,7 @@ def _refine(
         rigs = tuple("moving" if m else "static" for m in moving)
         fixed = not moving.any()
         windows = _windows(frames, options.chunk_frames, options.overlap_frames)
-        out = {key: None for key in ("local", "root_rot_cam", "root_pos_cam", "cam_rot", "cam_pos")}
+        out = {key: None for key in ("local", "root_rot_cam", "root_pos_cam", "cam_rot", "cam_pos", "contacts")}
         bones = answer.bone_lengths.astype(np.float64)
         for window in windows:
             part = slice(window[0], window[1])
@@ -957,11 +1043,12 @@ def _refine(
         rot_t, pos_t = implied_cameras(network, reference)
         return Refinement(
             network.local_rotations, network.bone_lengths, network.root_rotations, network.root_positions, rot_t,
-            pos_t, start_focal, rigs, raw_px, raw_px, tuple(flagged), False, seconds, notes,
+            pos_t, start_focal, rigs, raw_px, raw_px, tuple(flagged), network.contacts, False, seconds, notes,
         )
     return Refinement(
         out["local"].astype(np.float32), bones.astype(np.float32), root_cam_rot, root_cam_pos, out["cam_rot"],
-        out["cam_pos"], focal, rigs, refined_px, raw_px, tuple(flagged), True, seconds, notes,
+        out["cam_pos"], focal, rigs, refined_px, raw_px, tuple(flagged), out["contacts"].astype(np.float32), True,
+        seconds, notes,
     )
 
 
@@ -1286,13 +1373,14 @@ def _blend(out: dict, result: dict, window: tuple[int, int, int, int], frames: i
         out["root_pos_cam"] = np.zeros((views, frames, 3), dtype=np.float64)
         out["cam_rot"] = np.zeros((views, frames, 3, 3), dtype=np.float64)
         out["cam_pos"] = np.zeros((views, frames, 3), dtype=np.float64)
+        out["contacts"] = np.zeros((frames, 2), dtype=np.float64)
         out["_filled"] = 0
     filled = out["_filled"]
     overlap = max(0, filled - start)
     fade = np.ones(end - start)
     if overlap:
         fade[:overlap] = (np.arange(overlap) + 1.0) / (overlap + 1.0)
-    pairs = (("local", 0), ("root_rot_cam", 1), ("root_pos_cam", 1), ("cam_rot", 1), ("cam_pos", 1))
+    pairs = (("local", 0), ("root_rot_cam", 1), ("root_pos_cam", 1), ("cam_rot", 1), ("cam_pos", 1), ("contacts", 0))
     for key, axis in pairs:
         new = np.asarray(result[key], dtype=np.float64)
         if key in ("cam_rot", "cam_pos") and new.shape[1] == 1:
@@ -1369,6 +1457,7 @@ def _fit_body(problem: _Problem, options: RefineOptions, deadline: float | None,
         "local": tensor_to_numpy(state["local"]), "bones": tensor_to_numpy(state["bones"]),
         "focal": tensor_to_numpy(state["focal"]), "cam_rot": cam_rot_out, "cam_pos": cam_pos_out,
         "root_rot_cam": root_rot_cam, "root_pos_cam": root_pos_cam, "squared": squared,
+        "contacts": tensor_to_numpy(problem.contacts),
     }
 
 

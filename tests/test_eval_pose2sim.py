@@ -28,6 +28,16 @@ def test_read_trc_of_the_demo(trial):
     assert 1.5 < np.median(head) < 2.0  # Y up, metres
 
 
+def test_reference_contacts_follow_the_balancing_feet(trial):
+    """The balancing trial: the right foot is lifted (up to 30 cm, frames ~15-75) while the left one
+    stands, then the left one is lifted (frames ~85-95) while the right one stands."""
+    trc = pose2sim.read_trc(trial / "pose-3d" / "S00_P00_T01_BalancingTrial_0-100_filt_butterworth.trc")
+    planted = pose2sim.reference_contacts(trc)
+    assert planted.shape == (100, 2)
+    assert planted[15:75, 0].all() and not planted[20:70, 1].any()
+    assert planted[85:, 1].all() and not planted[86:96, 0].any()
+
+
 def test_read_trc_rejects_other_files(tmp_path):
     bad = tmp_path / "x.trc"
     bad.write_text("hello\n")
@@ -68,5 +78,6 @@ def test_dlt_with_the_real_calibration_matches_the_reference_and_flex_runs(demo,
     assert sorted({r.views for r in flex}) == [1, 4]
     assert {r.views: r.subsets for r in flex} == {1: 4, 4: 1}  # every camera alone, then all four
     assert all(r.pa_range[0] <= r.pa_mpjpe <= r.pa_range[1] for r in flex if r.subsets > 1)
-    assert all(np.isfinite(r.pa_mpjpe) and np.isfinite(r.mpjpe) for r in flex)
-    assert "PA-MPJPE" in pose2sim.real_rows_markdown(rows)
+    assert all(np.isfinite(r.pa_mpjpe) and np.isfinite(r.mpjpe) and 0.0 <= r.contact_f1 <= 1.0 for r in flex)
+    assert all(np.isnan(r.contact_f1) for r in dlt)
+    assert "Contact F1" in pose2sim.real_rows_markdown(rows)

@@ -143,7 +143,8 @@ def test_scaling_a_refinement_keeps_its_reprojection() -> None:
         bone_lengths=DEFAULT_BONE_LENGTHS.copy(), root_rotations=rotations,
         root_positions=rng.normal(size=(views, frames, 3)) + [0.0, 0.0, 5.0], camera_rotations=rotations,
         camera_positions=rng.normal(size=(views, frames, 3)), focal=np.ones(views), rig=("static", "moving"),
-        reprojection_px=np.ones(views), raw_reprojection_px=np.ones(views), flagged=(), refined=True, seconds=0.0,
+        reprojection_px=np.ones(views), raw_reprojection_px=np.ones(views), flagged=(), contacts=np.zeros((frames, 2)),
+        refined=True, seconds=0.0,
     )
     bigger = scaled(refinement, 1.2)
     np.testing.assert_allclose(bigger.camera_positions, refinement.camera_positions * 1.2)

@@ -15,10 +15,12 @@ from scipy.spatial.transform import Rotation
 from flex2anim.evaluation.synthetic import synthetic_sample
 from flex2anim.inference import RunOptions, image_unit_keypoints, reconstruct_joints
 from flex2anim.refine import (
-    NetworkAnswer, RefineOptions, _facing_doubt, _hat_basis, _pose_change_mm, _same_cameras, body_points, refine,
+    NetworkAnswer, RefineOptions, _facing_doubt, _hat_basis, _pose_change_mm, _same_cameras, body_points,
+    contacts_given_speeds, refine,
 )
 from flex2anim.rotations import rotvec_to_matrix
-from flex2anim.skeleton import INPUT_INDICES
+from flex2anim.cleanup import foot_speeds
+from flex2anim.skeleton import INPUT_INDICES, POINT_NAMES
 
 from _standin_flex import StandInFlex
 
@@ -424,3 +426,60 @@ def test_coarse_corrections_interpolate_their_knots_linearly(frames: int) -> Non
     assert np.allclose(basis[knots], np.eye(len(knots)))
     values = np.random.default_rng(0).normal(size=len(knots))
     assert np.allclose(basis @ values, np.interp(np.arange(frames), knots, values))
+
+
+def test_contact_probabilities_only_fall_where_the_foot_is_measured_moving() -> None:
+    prior = np.tile([0.9, 0.2], (6, 1))
+    speeds = np.repeat(np.array([0.0, 0.3, 0.7, 2.0, np.nan, 2.0])[:, None, None], 2, axis=1)  # (6, 2, 1)
+    noise = np.array([0.1, 0.1, 0.1, 0.1, 0.1, 3.0])[:, None, None]
+    posterior = contacts_given_speeds(prior, speeds, noise, contact_sigma=0.1)
+    np.testing.assert_allclose(posterior[[0, 1, 4, 5]], prior[[0, 1, 4, 5]])  # still, unmeasured, or no evidence
+    assert posterior[2, 0] < 0.1 and posterior[3].max() < 1e-6  # a moving foot loses its contact
+    ramp = contacts_given_speeds(np.full((50, 1), 0.9), np.linspace(0, 3, 50)[:, None, None], 0.1, 0.1)
+    assert np.all(np.diff(ramp, axis=0) <= 0)
+    # One still point of a foot is enough; more noise, less evidence.
+    both = contacts_given_speeds(prior[:1], np.array([[[2.0, 0.0], [2.0, np.nan]]]), 0.1, 0.1)
+    assert both[0, 0] == pytest.approx(0.9) and both[0, 1] < 1e-6
+    assert (contacts_given_speeds(prior, speeds, 0.3, 0.1)[2] > posterior[2]).all()
+    with pytest.raises(ValueError, match="positive"):
+        contacts_given_speeds(prior, speeds, -1.0, contact_sigma=0.1)
+    with pytest.raises(ValueError, match="speeds must be"):
+        contacts_given_speeds(prior, speeds[..., 0], 0.1, contact_sigma=0.1)
+
+
+def _frozen_from(sample: dict, frame: int) -> dict:
+    """The sample with its subject still from ``frame`` on (that frame held)."""
+    sample = dict(sample)
+    for key, axis in (("keypoints_px", 1), ("points_camera", 1), ("root_camera", 1), ("local_rotations", 0),
+                      ("points_world", 0)):
+        values = np.moveaxis(np.array(sample[key]), axis, 0)
+        values[frame:] = values[frame]
+        sample[key] = np.moveaxis(values, 0, axis)
+    return sample
+
+
+def test_a_foot_the_views_show_moving_loses_the_contact_the_network_gave_it() -> None:
+    """The network reads both feet as planted (0.8) all along; the subject moves in the first half
+    (feet at 1-5 m/s) and stands still in the second: the refined contacts drop where a foot swings
+    and stay where it stands."""
+    sample = _frozen_from(synthetic_sample(np.random.default_rng(0), 3, FRAMES), FRAMES // 2)
+    size = sample["image_size"].astype(np.float64)
+    answer = NetworkAnswer(
+        local_rotations=sample["local_rotations"], bone_lengths=sample["bone_lengths"],
+        root_rotations=np.swapaxes(sample["camera_rotations"], -1, -2) @ sample["local_rotations"][None, :, 0],
+        root_positions=sample["root_camera"], contacts=np.full((FRAMES, 2), 0.8),
+        reliable=np.ones((3, FRAMES), dtype=bool),
+    )
+    focal = sample["focal_px"][:, 0] / size.max(-1)
+    keypoints = image_unit_keypoints(sample["keypoints_px"], size[:, 0], size[:, 1])
+    result = refine(_perturbed(answer, np.random.default_rng(1), degrees=6.0), keypoints, size.max(-1), 30.0, focal, 0,
+                    RefineOptions(rig="static", focal_fixed=True))
+    assert result.refined
+    feet = [POINT_NAMES.index(n) for n in ("LeftFoot", "LeftToeEnd", "RightFoot", "RightToeEnd")]
+    speeds = foot_speeds(sample["points_world"][:, feet], 30.0)
+    true_speed = np.minimum(speeds[:, [0, 2]], speeds[:, [1, 3]])
+    moving, still = true_speed > 1.5, true_speed < 0.01
+    moving[[0, -1]] = False  # the end frames' speeds are one-sided
+    assert moving.sum() >= 10 and still.sum() >= 10
+    assert result.contacts[moving].max() < 0.1
+    np.testing.assert_allclose(result.contacts[still], 0.8, atol=0.02)

@@ -12,6 +12,8 @@ Pose2Sim's own triangulation (``pose-3d/*.trc``, pseudo ground truth), on the li
   (:func:`flex2anim.evaluation.ik_baseline.fit_skeleton`): what constant bones cost against a
   reference, a free triangulation, whose bones stretch from frame to frame (an indication, not a
   strict bound: the fit has its own regularisation).
+* Foot contacts (contact F1, :func:`flex2anim.evaluation.metrics.contact_f1`) against those of
+  Pose2Sim's filtered triangulation (:func:`reference_contacts`).
 
 Pose2Sim writes TRC files Y up; its calibration world is Z up.  :data:`CALIBRATION_FROM_TRC`
 maps the first onto the second (found by reprojecting the TRC markers into the detections;
@@ -31,6 +33,7 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
+from flex2anim.cleanup import foot_speeds
 from flex2anim.errors import InputError
 from flex2anim.evaluation import metrics
 from flex2anim.evaluation.ik_baseline import fit_skeleton
@@ -58,6 +61,12 @@ LIMB_JOINTS: tuple[tuple[str, str], ...] = (
 #: Indices of the limb joints in ``skeleton.INPUT_JOINT_NAMES`` (all among its first 17, the Human3.6M joints).
 LIMB_INPUT = [INPUT_JOINT_NAMES.index(j) for _, j in LIMB_JOINTS]
 _HIPS = (0, 1)  # indices of the hips in LIMB_JOINTS
+#: The TRC markers of each foot (left, right) that tell whether it is planted.
+FOOT_MARKERS: tuple[tuple[str, str], tuple[str, str]] = (("LHeel", "LBigToe"), ("RHeel", "RBigToe"))
+#: A foot is planted where one of its markers moves slower than this (m/s) ...
+PLANTED_SPEED = 0.3
+#: ... within this height (m) of the floor (the trial's 5th percentile of the foot markers' heights).
+PLANTED_HEIGHT = 0.05
 
 
 def shared_folder() -> Path:
@@ -208,6 +217,7 @@ class RealRow:
         pa_mpjpe, mpjpe: mean over the subsets, mm.
         pa_range: ``(lowest, highest)`` PA-MPJPE over the subsets, mm.
         subsets: how many camera subsets of that size were evaluated.
+        contact_f1: mean foot-contact F1 over the subsets (NaN: the method gives no contacts).
     """
 
     trial: str
@@ -219,6 +229,7 @@ class RealRow:
     frames: int
     pa_range: tuple[float, float] = (float("nan"), float("nan"))
     subsets: int = 1
+    contact_f1: float = float("nan")
 
 
 def _hip_relative(points: np.ndarray) -> np.ndarray:
@@ -231,12 +242,23 @@ def limb_reference(trc: TrcMarkers) -> np.ndarray:
     return trc.positions[:, index] @ CALIBRATION_FROM_TRC.T
 
 
+def reference_contacts(trc: TrcMarkers) -> np.ndarray:
+    """``(T, 2)`` bool foot contacts (left, right) of a TRC: a foot is planted where its heel or big
+    toe moves slower than :data:`PLANTED_SPEED` (:func:`flex2anim.cleanup.foot_speeds`) within
+    :data:`PLANTED_HEIGHT` of the floor, the 5th percentile of the trial's foot marker heights."""
+    index = [[trc.names.index(m) for m in foot] for foot in FOOT_MARKERS]
+    feet = trc.positions[:, np.ravel(index)] @ CALIBRATION_FROM_TRC.T  # (T, 4, 3), Z up
+    floor = np.nanpercentile(feet[..., 2], 5)
+    planted = (foot_speeds(feet, trc.rate) < PLANTED_SPEED) & (feet[..., 2] < floor + PLANTED_HEIGHT)
+    return planted.reshape(len(feet), 2, 2).any(-1)
+
+
 def flex_limb_points(
     model: torch.nn.Module, joints: np.ndarray, widths: np.ndarray, heights: np.ndarray, fps: float
-) -> np.ndarray:
+) -> tuple[np.ndarray, np.ndarray]:
     """``(K, T, 12, 3)`` root-relative camera-frame limb joints predicted by the model from
     ``(K, T, 19, 3)`` pixel keypoints at ``fps`` (no calibration involved; the network runs at
-    its training rate, ``flex2anim.resample``)."""
+    its training rate, ``flex2anim.resample``), and its ``(T, 2)`` foot contact probabilities."""
     from dataclasses import replace
 
     from flex2anim.inference import predict
@@ -255,7 +277,7 @@ def flex_limb_points(
         torch.as_tensor(raw.local_rotations[None]), torch.as_tensor(raw.root_rotations[None]),
         torch.as_tensor(raw.bone_lengths[None]),
     )[0].double().numpy()
-    return points[:, :, list(metrics.EVAL_POINTS)][:, :, LIMB_INPUT]
+    return points[:, :, list(metrics.EVAL_POINTS)][:, :, LIMB_INPUT], raw.contacts
 
 
 def flex_refined_limb_points(
@@ -309,12 +331,16 @@ def evaluate_trial(
         raise InputError("no unfiltered TRC reference in pose-3d/", trial)
     trc = read_trc(trc_files[0])
     reference = limb_reference(trc)
+    filtered = sorted(p for p in (trial / "pose-3d").glob("*_filt_butterworth.trc"))
+    if not filtered:
+        raise InputError("no filtered TRC (*_filt_butterworth.trc) in pose-3d/ for the foot contacts", trial)
+    planted = reference_contacts(read_trc(filtered[0]))
     rows = []
     for detections in ("pose-associated", "pose"):
         clip = load_keypoints([trial / detections], fps=trc.rate)
         joints = to_input_joints(clip)
-        frames = min(joints.shape[1], len(reference))
-        joints, ref = joints[:, :frames], reference[:frames]
+        frames = min(joints.shape[1], len(reference), len(planted))
+        joints, ref, contacts = joints[:, :frames], reference[:frames], planted[:frames]
         widths = np.array([v.width for v in clip.views], dtype=np.float64)
         heights = np.array([v.height for v in clip.views], dtype=np.float64)
         if model is not None:
@@ -324,17 +350,19 @@ def evaluate_trial(
                 raw, refined = [], []
                 for subset in itertools.combinations(range(len(joints)), k):
                     views = list(subset)
-                    pred = flex_limb_points(model, joints[views], widths[views], heights[views], clip.fps)
-                    raw.append(_scores(pred, None, ref, calibration, views))
+                    pred, probabilities = flex_limb_points(model, joints[views], widths[views], heights[views], clip.fps)
+                    raw.append(_scores(pred, None, ref, calibration, views) + (metrics.contact_f1(probabilities, contacts),))
                     if refine and k >= 2:
-                        pred, _ = flex_refined_limb_points(model, joints[views], widths[views], heights[views], clip.fps)
-                        refined.append(_scores(pred, None, ref, calibration, views))
+                        pred, result = flex_refined_limb_points(model, joints[views], widths[views], heights[views], clip.fps)
+                        refined.append(_scores(pred, None, ref, calibration, views)
+                                       + (metrics.contact_f1(result.contacts, contacts),))
                 for method, scores in (("FLEX", raw), ("FLEX + refinement", refined)):
                     if scores:
                         pa = [score[0] for score in scores]
                         rows.append(RealRow(trial.name, detections, method, k, float(np.mean(pa)),
                                             float(np.mean([score[1] for score in scores])), frames,
-                                            (float(np.min(pa)), float(np.max(pa))), len(scores)))
+                                            (float(np.min(pa)), float(np.max(pa))), len(scores),
+                                            float(np.mean([score[2] for score in scores]))))
         world = triangulate(joints[..., :2], joints[..., 2], calibration.projections()[:, None])
         every = list(range(len(joints)))
         rows.append(RealRow(trial.name, detections, "DLT, real calibration", len(joints),
@@ -365,8 +393,9 @@ def real_rows_markdown(rows: Sequence[RealRow]) -> str:
     """The real-recording rows as a Markdown table."""
     body = [
         [r.trial, r.detections, r.method, str(r.views), f"{r.pa_mpjpe:.1f}",
-         "–" if r.subsets < 2 else f"{r.pa_range[0]:.1f}–{r.pa_range[1]:.1f}", str(r.subsets), f"{r.mpjpe:.1f}", str(r.frames)]
+         "–" if r.subsets < 2 else f"{r.pa_range[0]:.1f}–{r.pa_range[1]:.1f}", str(r.subsets), f"{r.mpjpe:.1f}",
+         "–" if np.isnan(r.contact_f1) else f"{r.contact_f1:.2f}", str(r.frames)]
         for r in rows
     ]
     return markdown_table(["Trial", "Detections", "Method", "K", "PA-MPJPE (mm)", "PA range over subsets (mm)", "Subsets",
-                           "MPJPE, hip-relative (mm)", "Frames"], body)
+                           "MPJPE, hip-relative (mm)", "Contact F1", "Frames"], body)

@@ -238,7 +238,7 @@ def flex_refined_method(model: torch.nn.Module, device: torch.device | str = "cp
         answer = network_answer(model, joints, size[:, 0], size[:, 1], DEFAULT_FOCAL, device=device, fps=fps)
         result = refine(answer, image_unit_keypoints(joints, size[:, 0], size[:, 1]), size.max(-1),
                         fps, np.full(views, DEFAULT_FOCAL), 0, options)
-        return MethodOutput(result.camera_points()[:, :, _EVAL], answer.contacts.astype(np.float64), result.root_rotations, time.perf_counter() - start,
+        return MethodOutput(result.camera_points()[:, :, _EVAL], result.contacts.astype(np.float64), result.root_rotations, time.perf_counter() - start,
                             result.focal)
 
     return run
