@@ -556,7 +556,7 @@ def contacts_given_speeds(probabilities: np.ndarray, speeds: np.ndarray, noise: 
 
 def _speed_noise_gain(fps: float) -> float:
     """Spread of one component of :func:`flex2anim.cleanup.foot_speeds`' velocity per metre of
-    white position noise, s^-1: the norm of its response to a unit step at one frame."""
+    white position noise, s^-1: the norm of its response to a unit displacement of one frame."""
     half = int(fps) + 2  # a second either side: past the smoothing kernel's reach
     impulse = np.zeros((2 * half + 1, 1, 3))
     impulse[half, 0, 0] = 1.0
@@ -574,8 +574,9 @@ def _measured_contacts(problem: _Problem, options: RefineOptions) -> torch.Tenso
     feet = [i for foot in FOOT_INPUTS for i in foot]
     points = tensor_to_numpy(problem.points[:, feet]).astype(np.float64)  # (T, 4, 3)
     weakest = tensor_to_numpy(torch.linalg.eigvalsh(problem.point_tie[:, feet].double())[..., 0])  # (T, 4), m^-2
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore"):
         spread = np.sqrt(options.point_tie_gain / np.maximum(weakest, 0.0))  # m, where the tie is the views'
+    spread = np.where(np.isnan(spread), np.inf, spread)  # a tie with no finite direction: no evidence
     noise = _speed_noise_gain(problem.fps) * spread
     speeds = foot_speeds(points, problem.fps)
     seen = (tensor_to_numpy(problem.weight[:, :, feet]) > 0).sum(0) >= 2

@@ -74,6 +74,9 @@ def test_dlt_with_the_real_calibration_matches_the_reference_and_flex_runs(demo,
     # The skeleton fitted to those points: a few mm off them (its bones cannot stretch), no better.
     ik = {r.detections: r for r in rows if r.method == "DLT + IK, real calibration"}
     assert all(0.0 <= ik[r.detections].pa_mpjpe - r.pa_mpjpe < 5.0 for r in dlt)
+    # Fitted to the reference itself it comes much closer: constant bones are not what limits those points.
+    floor = {r.detections: r for r in rows if r.method == "IK on the reference"}
+    assert all(floor[r.detections].pa_mpjpe < 0.6 * ik[r.detections].pa_mpjpe for r in dlt)
     flex = [r for r in rows if r.method == "FLEX"]
     assert sorted({r.views for r in flex}) == [1, 4]
     assert {r.views: r.subsets for r in flex} == {1: 4, 4: 1}  # every camera alone, then all four

@@ -32,6 +32,8 @@ from flex2anim.skeleton import (
     POINT_DIRECTIONS, POINT_NAMES, POINT_PARENTS, bone_lengths_to_offsets,
 )
 
+#: The hips among the evaluation points (Human3.6M order: right, left).
+_HIPS = (1, 4)
 #: For each joint, the evaluation point whose direction from the joint sets its initial rotation.
 _AIM: dict[str, str] = {
     "LeftUpLeg": "LeftLeg", "LeftLeg": "LeftFoot", "LeftFoot": "LeftToeEnd",
@@ -251,6 +253,17 @@ def _fit_lengths(
     return np.where(lengths > 1e-3, lengths, prior)
 
 
+def _root_start(targets: np.ndarray) -> np.ndarray:
+    """``(T, 3)`` the root's starting positions: the pelvis point where seen, else the midpoint of
+    the hips (a marker set without a pelvis), else the median of those over the clip (zero when
+    the clip has none)."""
+    pelvis, hips = targets[:, 0], targets[:, list(_HIPS)]
+    start = np.where(np.isfinite(pelvis).all(-1, keepdims=True), pelvis, hips.mean(1))
+    known = np.isfinite(start).all(-1)
+    fill = np.median(start[known], axis=0) if known.any() else np.zeros(3)
+    return np.where(known[:, None], start, fill)
+
+
 def fit_skeleton(
     targets: np.ndarray, weights: np.ndarray | None = None, rotation_weight: float = 0.01, rounds: int = 2
 ) -> IKResult:
@@ -272,8 +285,7 @@ def fit_skeleton(
     lengths = _measured_lengths(targets)
     prior = lengths.copy()
     init = _initial_rotations(targets, lengths)
-    root_init = np.where(np.isfinite(targets[:, 0]), targets[:, 0], np.nanmedian(targets[:, 0], axis=0))
-    root_init = np.nan_to_num(root_init)
+    root_init = _root_start(targets)
     params = np.zeros((frames, _PER_FRAME))
     sqrt_w = np.sqrt(weights)[..., None]
     for round_ in range(rounds):

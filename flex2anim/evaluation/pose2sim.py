@@ -11,7 +11,8 @@ Pose2Sim's own triangulation (``pose-3d/*.trc``, pseudo ground truth), on the li
   (symmetric, constant bone lengths, the form of every flex2anim answer) fitted to those points
   (:func:`flex2anim.evaluation.ik_baseline.fit_skeleton`): what constant bones cost against a
   reference, a free triangulation, whose bones stretch from frame to frame (an indication, not a
-  strict bound: the fit has its own regularisation).
+  strict bound: the fit has its own regularisation); and the same skeleton fitted to the reference's
+  limb joints themselves ("IK on the reference"): how close an answer of that form can come.
 * Foot contacts (contact F1, :func:`flex2anim.evaluation.metrics.contact_f1`) against those of
   Pose2Sim's filtered triangulation (:func:`reference_contacts`).
 
@@ -372,6 +373,12 @@ def evaluate_trial(
         fitted = fit_skeleton(world[:, : len(metrics.EVAL_POINTS)]).points[:, list(metrics.EVAL_POINTS)][:, LIMB_INPUT]
         rows.append(RealRow(trial.name, detections, "DLT + IK, real calibration", len(joints),
                             *_scores(None, fitted, ref, calibration, every), frames))
+        # The same skeleton fitted to the reference itself: how close an answer of that form can come.
+        targets = np.full((frames, len(metrics.EVAL_POINTS), 3), np.nan)
+        targets[:, LIMB_INPUT] = ref
+        floor = fit_skeleton(targets).points[:, list(metrics.EVAL_POINTS)][:, LIMB_INPUT]
+        rows.append(RealRow(trial.name, detections, "IK on the reference", len(joints),
+                            *_scores(None, floor, ref, calibration, every), frames))
     return rows
 
 
