@@ -159,7 +159,12 @@ static trial by construction), and **DLT + IK, real calibration** fits the canon
 symmetric set of bone lengths, as every flex2anim answer has) to those points
 (`flex2anim.evaluation.ik_baseline.fit_skeleton`): what constant bones cost against a reference whose
 bones stretch from frame to frame (an indication, not a strict bound: the fit has its own
-regularisation, and on the 12-frame static trial the refinement scores below it).
+regularisation, and on the 12-frame static trial the refinement scores below it); **IK on the
+reference** fits the same skeleton to the reference's limb joints themselves: one answer of that form,
+so the best one comes at least that close. **Contact F1**: foot contacts (probability above 0.5; the
+refinement's after its check against the views) against those of Pose2Sim's filtered triangulation
+(`pose-3d/*_filt_butterworth.trc`): a foot is planted where its heel or big toe moves under 0.3 m/s
+within 5 cm of the floor (`flex2anim.evaluation.pose2sim.reference_contacts`).
 """
 
 

@@ -1017,6 +1017,11 @@ def _refine(
             if progress is not None:
                 progress(window[3] - window[2])
     root_cam_rot = out["root_rot_cam"]
+    dropped = (network.contacts >= 0.5) & (out["contacts"] < 0.5)
+    for foot, side in enumerate(("left", "right")):
+        if dropped[:, foot].any():
+            notes += (f"contacts: the views show the {side} foot moving in {int(dropped[:, foot].sum())} frames the "
+                      "network had it planted: not in contact there",)
     root_cam_pos = out["root_pos_cam"]
     squared = _squared_from_tracks(out["local"], bones, root_cam_rot, root_cam_pos, focal, uv)
     refined_px = _medians_px(squared, confidence * view_weight[:, None, None], pixel_scale)

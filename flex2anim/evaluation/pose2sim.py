@@ -12,7 +12,8 @@ Pose2Sim's own triangulation (``pose-3d/*.trc``, pseudo ground truth), on the li
   (:func:`flex2anim.evaluation.ik_baseline.fit_skeleton`): what constant bones cost against a
   reference, a free triangulation, whose bones stretch from frame to frame (an indication, not a
   strict bound: the fit has its own regularisation); and the same skeleton fitted to the reference's
-  limb joints themselves ("IK on the reference"): how close an answer of that form can come.
+  limb joints themselves ("IK on the reference"): one answer of that form, so the best one is at
+  least that close.
 * Foot contacts (contact F1, :func:`flex2anim.evaluation.metrics.contact_f1`) against those of
   Pose2Sim's filtered triangulation (:func:`reference_contacts`).
 
@@ -373,7 +374,7 @@ def evaluate_trial(
         fitted = fit_skeleton(world[:, : len(metrics.EVAL_POINTS)]).points[:, list(metrics.EVAL_POINTS)][:, LIMB_INPUT]
         rows.append(RealRow(trial.name, detections, "DLT + IK, real calibration", len(joints),
                             *_scores(None, fitted, ref, calibration, every), frames))
-        # The same skeleton fitted to the reference itself: how close an answer of that form can come.
+        # The same skeleton fitted to the reference itself: one answer of that form (the best is closer).
         targets = np.full((frames, len(metrics.EVAL_POINTS), 3), np.nan)
         targets[:, LIMB_INPUT] = ref
         floor = fit_skeleton(targets).points[:, list(metrics.EVAL_POINTS)][:, LIMB_INPUT]
