@@ -52,8 +52,8 @@ from flex2anim.arrays import tensor_to_numpy
 from flex2anim.bundle import (
     BundleProblem, BundleSettings, adjust, geman_mcclure, point_information, smooth_points, squared_errors, view_information,
 )
-from flex2anim.cleanup import foot_speeds
 from flex2anim.camera import cameras_to_root_tracks, project, root_tracks_to_cameras, world_to_camera
+from flex2anim.cleanup import foot_speeds
 from flex2anim.epipolar import estimate_cameras
 from flex2anim.errors import InputError
 from flex2anim.kinematics import end_site_positions, forward_kinematics, global_rotations_to_positions
@@ -61,8 +61,7 @@ from flex2anim.rotations import procrustes_align, rotation_angle_deg, rotation_b
 from flex2anim.triangulation import consensus_triangulation, projection_matrices, reprojection_errors, triangulate
 from flex2anim.skeleton import (
     BONE_NAMES, END_SITE_PARENTS, FOOT_JOINTS, INPUT_INDICES, INPUT_JOINT_NAMES, INPUT_POINTS, JOINT_NAMES, NUM_BONES,
-    NUM_JOINTS, PARENTS,
-    POINT_NAMES, bone_lengths_to_offsets,
+    NUM_JOINTS, PARENTS, POINT_NAMES, bone_lengths_to_offsets,
 )
 
 RIGS = ("auto", "static", "moving")

@@ -38,6 +38,19 @@ def test_reference_contacts_follow_the_balancing_feet(trial):
     assert planted[85:, 1].all() and not planted[86:96, 0].any()
 
 
+@pytest.mark.slow
+def test_a_trial_without_a_filtered_trc_is_scored_without_contacts(demo, trial, tmp_path):
+    copy = tmp_path / trial.name
+    (copy / "pose-3d").mkdir(parents=True)
+    for name in ("pose", "pose-associated"):
+        (copy / name).symlink_to(trial / name)
+    unfiltered = "S00_P00_T01_BalancingTrial_0-100.trc"
+    (copy / "pose-3d" / unfiltered).symlink_to(trial / "pose-3d" / unfiltered)
+    calibration = pose2sim.read_calibration(demo / "S00_Calibration" / "Calib_qualisys.toml")
+    rows = pose2sim.evaluate_trial(copy, calibration, None)
+    assert rows and all(np.isnan(r.contact_f1) and np.isfinite(r.pa_mpjpe) for r in rows)
+
+
 def test_read_trc_rejects_other_files(tmp_path):
     bad = tmp_path / "x.trc"
     bad.write_text("hello\n")

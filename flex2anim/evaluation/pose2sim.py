@@ -320,6 +320,11 @@ def _scores(pred_cam: np.ndarray | None, pred_world: np.ndarray | None, referenc
     return limb_scores(pred_cam, reference, calibration, views)
 
 
+def _contact_f1(probabilities: np.ndarray, truth: np.ndarray | None) -> float:
+    """Contact F1 of ``(T, 2)`` probabilities against ``(T, 2)`` labels (NaN without labels)."""
+    return float("nan") if truth is None else metrics.contact_f1(probabilities, truth)
+
+
 def evaluate_trial(
     trial: Path, calibration: Calibration, model: torch.nn.Module | None, view_counts: Sequence[int] = (1, 2, 4),
     refine: bool = True,
@@ -333,16 +338,17 @@ def evaluate_trial(
         raise InputError("no unfiltered TRC reference in pose-3d/", trial)
     trc = read_trc(trc_files[0])
     reference = limb_reference(trc)
+    # Foot contacts from Pose2Sim's filtered triangulation, where the trial has one (else no contact F1).
     filtered = sorted(p for p in (trial / "pose-3d").glob("*_filt_butterworth.trc"))
-    if not filtered:
-        raise InputError("no filtered TRC (*_filt_butterworth.trc) in pose-3d/ for the foot contacts", trial)
-    planted = reference_contacts(read_trc(filtered[0]))
+    planted = reference_contacts(read_trc(filtered[0])) if filtered else None
     rows = []
     for detections in ("pose-associated", "pose"):
         clip = load_keypoints([trial / detections], fps=trc.rate)
         joints = to_input_joints(clip)
-        frames = min(joints.shape[1], len(reference), len(planted))
-        joints, ref, contacts = joints[:, :frames], reference[:frames], planted[:frames]
+        frames = min([joints.shape[1], len(reference)] + ([] if planted is None else [len(planted)]))
+        joints, ref = joints[:, :frames], reference[:frames]
+        truth = None if planted is None else planted[:frames]
+
         widths = np.array([v.width for v in clip.views], dtype=np.float64)
         heights = np.array([v.height for v in clip.views], dtype=np.float64)
         if model is not None:
@@ -353,11 +359,10 @@ def evaluate_trial(
                 for subset in itertools.combinations(range(len(joints)), k):
                     views = list(subset)
                     pred, probabilities = flex_limb_points(model, joints[views], widths[views], heights[views], clip.fps)
-                    raw.append(_scores(pred, None, ref, calibration, views) + (metrics.contact_f1(probabilities, contacts),))
+                    raw.append(_scores(pred, None, ref, calibration, views) + (_contact_f1(probabilities, truth),))
                     if refine and k >= 2:
                         pred, result = flex_refined_limb_points(model, joints[views], widths[views], heights[views], clip.fps)
-                        refined.append(_scores(pred, None, ref, calibration, views)
-                                       + (metrics.contact_f1(result.contacts, contacts),))
+                        refined.append(_scores(pred, None, ref, calibration, views) + (_contact_f1(result.contacts, truth),))
                 for method, scores in (("FLEX", raw), ("FLEX + refinement", refined)):
                     if scores:
                         pa = [score[0] for score in scores]
@@ -377,9 +382,9 @@ def evaluate_trial(
         # The same skeleton fitted to the reference itself: one answer of that form (the best is closer).
         targets = np.full((frames, len(metrics.EVAL_POINTS), 3), np.nan)
         targets[:, LIMB_INPUT] = ref
-        floor = fit_skeleton(targets).points[:, list(metrics.EVAL_POINTS)][:, LIMB_INPUT]
+        closest = fit_skeleton(targets).points[:, list(metrics.EVAL_POINTS)][:, LIMB_INPUT]
         rows.append(RealRow(trial.name, detections, "IK on the reference", len(joints),
-                            *_scores(None, floor, ref, calibration, every), frames))
+                            *_scores(None, closest, ref, calibration, every), frames))
     return rows
 
 
