@@ -992,8 +992,8 @@ def _refine(
         for window in windows:
             part = slice(window[0], window[1])
             # A calibration already done for this window: the first one (static, every frame), or the
-            # rig decision's (its probe covered the clip).
-            reuse = (problem if stride == 1 else None) if fixed else probed
+            # rig decision's (its probe covered the clip); only where the window is the whole clip.
+            reuse = None if len(windows) > 1 else (problem if stride == 1 else None) if fixed else probed
             result = _solve_window(_slice_answer(answer, part), uv[:, part], confidence[:, part], pixel_scale,
                                    cam_rot[:, part], cam_pos[:, part], focal, moving, fps, options, deadline, device,
                                    view_weight, fixed=fixed, calibrated=reuse, free_bones=len(windows) == 1)

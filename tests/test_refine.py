@@ -483,3 +483,19 @@ def test_a_foot_the_views_show_moving_loses_the_contact_the_network_gave_it() ->
     assert moving.sum() >= 10 and still.sum() >= 10
     assert result.contacts[moving].max() < 0.1
     np.testing.assert_allclose(result.contacts[still], 0.8, atol=0.02)
+
+
+def test_a_clip_longer_than_a_window_is_refined_window_by_window() -> None:
+    """Windows shorter than the calibration's frames (the whole clip calibrated at once): each window
+    is fitted on its own frames and blended, like one window over the clip."""
+    sample, truth, focal = _truth(0)
+    size = sample["image_size"].astype(np.float64)
+    keypoints = image_unit_keypoints(sample["keypoints_px"], size[:, 0], size[:, 1])
+    start = _perturbed(truth, np.random.default_rng(1), degrees=6.0)
+    options = RefineOptions(rig="static", focal_fixed=True, noise_px=0.002)
+    whole = refine(start, keypoints, size.max(-1), 30.0, focal, 0, options)
+    parts = refine(start, keypoints, size.max(-1), 30.0, focal, 0, replace(options, chunk_frames=14, overlap_frames=4))
+    assert parts.refined and parts.local_rotations.shape == whole.local_rotations.shape
+    assert parts.contacts.shape == (FRAMES, 2) and parts.camera_positions.shape == whole.camera_positions.shape
+    true_points = np.asarray(sample["points_camera"])[:, :, list(INPUT_INDICES)] + sample["root_camera"][:, :, None]
+    assert _scaled_error(_camera_points(parts), true_points) < 0.02
