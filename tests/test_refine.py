@@ -34,14 +34,26 @@ def _truth(seed: int, views: int = 3, orbit: dict[int, float] | None = None) -> 
     sample = synthetic_sample(np.random.default_rng(seed), views, FRAMES)
     if orbit:
         sample = _orbiting(sample, orbit)
-    size = sample["image_size"].astype(np.float64)
+    return sample, *_exact_answer(sample, np.zeros((FRAMES, 2)))
+
+
+def _exact_answer(sample: dict, contacts: np.ndarray) -> tuple[NetworkAnswer, np.ndarray]:
+    """The sample's exact network answer (with these ``(T, 2)`` contacts) and its focal lengths."""
+    views = len(sample["keypoints_px"])
     answer = NetworkAnswer(
         local_rotations=sample["local_rotations"], bone_lengths=sample["bone_lengths"],
         root_rotations=np.swapaxes(sample["camera_rotations"], -1, -2) @ sample["local_rotations"][None, :, 0],
-        root_positions=sample["root_camera"], contacts=np.zeros((FRAMES, 2)), reliable=np.ones((views, FRAMES), dtype=bool),
+        root_positions=sample["root_camera"], contacts=contacts, reliable=np.ones((views, FRAMES), dtype=bool),
     )
-    focal = sample["focal_px"][:, 0] / size.max(-1)
-    return sample, answer, focal
+    return answer, sample["focal_px"][:, 0] / sample["image_size"].astype(np.float64).max(-1)
+
+
+def _refined_from_perturbed(sample: dict, truth: NetworkAnswer, focal: np.ndarray, options: RefineOptions):
+    """The refinement of ``truth`` turned by 6 degrees (:func:`_perturbed`, seed 1) against the sample's exact 2D."""
+    size = sample["image_size"].astype(np.float64)
+    keypoints = image_unit_keypoints(sample["keypoints_px"], size[:, 0], size[:, 1])
+    return refine(_perturbed(truth, np.random.default_rng(1), degrees=6.0), keypoints, size.max(-1), 30.0, focal, 0,
+                  options)
 
 
 def _orbiting(sample: dict, orbit: dict[int, float]) -> dict:
@@ -463,17 +475,8 @@ def test_a_foot_the_views_show_moving_loses_the_contact_the_network_gave_it() ->
     (feet at 1-5 m/s) and stands still in the second: the refined contacts drop where a foot swings
     and stay where it stands."""
     sample = _frozen_from(synthetic_sample(np.random.default_rng(0), 3, FRAMES), FRAMES // 2)
-    size = sample["image_size"].astype(np.float64)
-    answer = NetworkAnswer(
-        local_rotations=sample["local_rotations"], bone_lengths=sample["bone_lengths"],
-        root_rotations=np.swapaxes(sample["camera_rotations"], -1, -2) @ sample["local_rotations"][None, :, 0],
-        root_positions=sample["root_camera"], contacts=np.full((FRAMES, 2), 0.8),
-        reliable=np.ones((3, FRAMES), dtype=bool),
-    )
-    focal = sample["focal_px"][:, 0] / size.max(-1)
-    keypoints = image_unit_keypoints(sample["keypoints_px"], size[:, 0], size[:, 1])
-    result = refine(_perturbed(answer, np.random.default_rng(1), degrees=6.0), keypoints, size.max(-1), 30.0, focal, 0,
-                    RefineOptions(rig="static", focal_fixed=True))
+    answer, focal = _exact_answer(sample, np.full((FRAMES, 2), 0.8))
+    result = _refined_from_perturbed(sample, answer, focal, RefineOptions(rig="static", focal_fixed=True))
     assert result.refined
     feet = [POINT_NAMES.index(n) for n in ("LeftFoot", "LeftToeEnd", "RightFoot", "RightToeEnd")]
     speeds = foot_speeds(sample["points_world"][:, feet], 30.0)
@@ -489,12 +492,9 @@ def test_a_clip_longer_than_a_window_is_refined_window_by_window() -> None:
     """Windows shorter than the calibration's frames (the whole clip calibrated at once): each window
     is fitted on its own frames and blended, like one window over the clip."""
     sample, truth, focal = _truth(0)
-    size = sample["image_size"].astype(np.float64)
-    keypoints = image_unit_keypoints(sample["keypoints_px"], size[:, 0], size[:, 1])
-    start = _perturbed(truth, np.random.default_rng(1), degrees=6.0)
     options = RefineOptions(rig="static", focal_fixed=True, noise_px=0.002)
-    whole = refine(start, keypoints, size.max(-1), 30.0, focal, 0, options)
-    parts = refine(start, keypoints, size.max(-1), 30.0, focal, 0, replace(options, chunk_frames=14, overlap_frames=4))
+    whole = _refined_from_perturbed(sample, truth, focal, options)
+    parts = _refined_from_perturbed(sample, truth, focal, replace(options, chunk_frames=14, overlap_frames=4))
     assert parts.refined and parts.local_rotations.shape == whole.local_rotations.shape
     assert parts.contacts.shape == (FRAMES, 2) and parts.camera_positions.shape == whole.camera_positions.shape
     true_points = np.asarray(sample["points_camera"])[:, :, list(INPUT_INDICES)] + sample["root_camera"][:, :, None]
