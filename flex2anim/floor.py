@@ -120,3 +120,49 @@ def floor_lift(lowest: np.ndarray, frames: int = 3) -> np.ndarray:
     if frames <= 0 or not np.any(need > 0):
         return need
     return gaussian_filter1d(maximum_filter1d(need, size=2 * frames + 1, mode="nearest"), frames / 2.0, mode="nearest")
+
+
+#: Still points this far (metres, along the up hint) above the lowest ones are not taken for the
+#: floor (a foot held still in the air).
+_FLOOR_BAND = 0.05
+#: Rounds of the floor fit, each on the band along the plane found before.
+_FLOOR_ROUNDS = 3
+#: Least still points a floor is fitted to.
+MIN_FLOOR_POINTS = 10
+
+
+def heights_above_floor(points: np.ndarray, still: np.ndarray, up_hint: np.ndarray,
+                        min_points: int = MIN_FLOOR_POINTS) -> np.ndarray | None:
+    """Heights of points (e.g. the big toes) above the floor they rest on, metres.
+
+    The floor is the plane (:func:`fit_floor_plane`) through the ``still`` points, refitted
+    :data:`_FLOOR_ROUNDS` times to those within :data:`_FLOOR_BAND` of the lowest of them along its
+    normal (the 10th percentile: a foot held still in the air is not the floor); where they do not
+    spread in two directions (a person standing in one spot), its tilt is the hint's.
+
+    Args:
+        points: ``(..., 3)`` positions, metres; NaN where unknown.
+        still: ``(...)`` bool, where a point is measured still.
+        up_hint: ``(3,)`` rough up direction.
+
+    Returns:
+        ``(...)`` heights (negative below the floor; NaN where a point is unknown), or ``None`` when
+        fewer than ``min_points`` still points fix a floor.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    still = np.asarray(still, dtype=bool)
+    if points.shape[-1:] != (3,) or still.shape != points.shape[:-1]:
+        raise ValueError(f"points must be (..., 3) and still (...), got {points.shape}, {still.shape}")
+    hint = np.asarray(up_hint, dtype=np.float64)
+    hint = hint / np.linalg.norm(hint)
+    resting = points[still & np.all(np.isfinite(points), axis=-1)]
+    if len(resting) < min_points:
+        return None
+    plane = fit_floor_plane(resting, hint)
+    for _ in range(_FLOOR_ROUNDS):  # refitted to the band along the plane found so far
+        along = resting @ plane.normal
+        band = resting[along <= np.percentile(along, 10) + _FLOOR_BAND]
+        if len(band) < min_points:
+            break
+        plane = fit_floor_plane(band, hint)
+    return points @ plane.normal - plane.height

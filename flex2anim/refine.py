@@ -17,8 +17,10 @@ bundle adjustment in which the person is the calibration object:
   in all views, perspective projection in image units; priors keeping the joint rotations, the
   per-view root rotations and the bone lengths near the network's; the focal lengths near their
   prior; joint and camera accelerations small; feet with a high contact probability not sliding
-  (static rigs only; a foot the calibration stage's joints show moving loses its contact, so a
-  network that reads a swinging foot as planted does not pin it: :func:`contacts_given_speeds`).
+  (static rigs only; the contacts are first checked against the calibration stage's joints: a foot
+  they show moving loses its contact, so a network that reads a swinging foot as planted does not pin
+  it, and one they show resting on the floor gains the contact the network missed:
+  :func:`contacts_given_measurements`).
 * **Stages**: the cameras are calibrated first with the body relaxed to free joints held together by
   rigid bones (Levenberg-Marquardt, :mod:`flex2anim.bundle`; a moving view has a pose per frame), from
   two starts — the network's relative cameras, and the essential matrices of the 2D alone
@@ -56,6 +58,7 @@ from flex2anim.camera import cameras_to_root_tracks, project, root_tracks_to_cam
 from flex2anim.cleanup import foot_speeds
 from flex2anim.epipolar import estimate_cameras
 from flex2anim.errors import InputError
+from flex2anim.floor import heights_above_floor
 from flex2anim.kinematics import end_site_positions, forward_kinematics, global_rotations_to_positions
 from flex2anim.rotations import procrustes_align, rotation_angle_deg, rotation_between, rotvec_to_matrix
 from flex2anim.triangulation import consensus_triangulation, projection_matrices, reprojection_errors, triangulate
@@ -200,8 +203,9 @@ class Refinement:
         reprojection_px: ``(K,)`` median reprojection error of the result, pixels.
         raw_reprojection_px: ``(K,)`` the same for the network's own answer (each view with its own root).
         flagged: views that fitted much worse than the others (down-weighted).
-        contacts: ``(T, 2)`` foot contact probabilities (left, right): the network's, less where the
-            calibrated views show the foot moving (:func:`contacts_given_speeds`; static rigs).
+        contacts: ``(T, 2)`` foot contact probabilities (left, right): the network's, checked against
+            what the calibrated views show of the feet's speeds and heights above the floor
+            (:func:`contacts_given_measurements`; static rigs).
         refined: ``False`` when the fit was rejected and the network's answer is returned.
         seconds: time taken.
         notes: one line per decision worth telling the user.
@@ -511,6 +515,14 @@ def _calibrated(problem: _Problem, options: RefineOptions, deadline: float | Non
 FOOT_SPEED_NOISE = 0.1
 #: Speed spread of a foot in the air, m/s (a swing reaches 2-5 m/s).
 SWING_SPEED = 1.5
+#: Spread of a planted foot point's height about its resting level, metres.
+FLOOR_HEIGHT_NOISE = 0.03
+#: Height spread above its resting level of a foot point in the air, metres.
+AIR_HEIGHT = 0.3
+#: Share of the time a foot in the air is held still (a balance, a pose), not swinging.
+HELD_STILL = 0.2
+#: A foot point slower than this, m/s, is taken as resting when the floor is fitted.
+RESTING_SPEED = 0.3
 #: The input joints whose speeds tell whether each foot (left, right) is planted: the ankle (a heel
 #: on the floor) and the big toe (the ball of the foot); either one still is enough.
 FOOT_INPUTS: tuple[tuple[int, int], tuple[int, int]] = (
@@ -519,15 +531,25 @@ FOOT_INPUTS: tuple[tuple[int, int], tuple[int, int]] = (
 )
 
 
-def contacts_given_speeds(probabilities: np.ndarray, speeds: np.ndarray, noise: np.ndarray | float,
-                          contact_sigma: float, swing: float = SWING_SPEED) -> np.ndarray:
-    """Contact probabilities after measuring the feet's speeds: the network's probability ``p`` as
-    the prior, the posterior ``p r / (p r + 1 - p)`` with ``r`` the likelihood ratio of a foot
-    point's measured 3D velocity in contact (isotropic spread ``sqrt(contact_sigma^2 + noise^2)``)
-    and in the air (spread ``swing``), the largest over the foot's points (one still point is
-    enough), capped at 1: the evidence only takes a contact away (a foot held still in the air is
-    not on the floor).  With ``contact_sigma = noise = 0.1`` a foot measured above about 0.5 m/s
-    loses its contact.
+def contacts_given_measurements(probabilities: np.ndarray, speeds: np.ndarray, noise: np.ndarray | float,
+                                contact_sigma: float, heights: np.ndarray | None = None,
+                                height_noise: np.ndarray | float = 0.0, swing: float = SWING_SPEED,
+                                air: float = AIR_HEIGHT, held: float = HELD_STILL) -> np.ndarray:
+    """Contact probabilities after measuring the feet: the network's probability ``p`` as the prior,
+    the posterior ``p r / (p r + 1 - p)`` with ``r`` the likelihood ratio of a foot point's
+    measurements in contact and in the air, the largest over the foot's points (one point at rest
+    is enough).
+
+    In contact a point is still (3D velocity isotropic, spread ``s = sqrt(contact_sigma^2 +
+    noise^2)``) at its resting level (height spread ``h = sqrt(FLOOR_HEIGHT_NOISE^2 +
+    height_noise^2)``); in the air it swings (velocity spread ``swing``) or is held still (spread
+    ``s``), whichever explains the speed better, its height spread ``a = sqrt(air^2 +
+    height_noise^2)`` either way; being held still costs a factor ``held`` (its share of the time in
+    the air), as far as the height tells the two apart (the factor's log scaled by ``1 - h^2 / a^2``).
+    So without a height (``heights`` not given, NaN, or no better than ``air``) speed only takes a
+    contact away (a foot still in the air cannot be told from a planted one; above about 0.5 m/s with
+    ``contact_sigma = noise = 0.1`` it is gone), and with one, a foot measured still at its resting
+    level gains the contact the network missed and one held still well above it loses it.
 
     Args:
         probabilities: ``(T, F)`` contact probabilities in ``[0, 1]``.
@@ -535,20 +557,39 @@ def contacts_given_speeds(probabilities: np.ndarray, speeds: np.ndarray, noise: 
             measured (a foot none of whose points is measured keeps its prior).
         noise: measurement spread of those speeds, m/s (broadcast to ``speeds``; ``inf``: no evidence).
         contact_sigma, swing: speed spreads of a planted foot and of one in the air, m/s.
+        heights: ``(T, F, P)`` heights above each point's resting level, metres (NaN: unknown;
+            :func:`flex2anim.floor.heights_above_floor`), or ``None``.
+        height_noise: their measurement spread, metres (broadcast).
+        air: height spread of a foot in the air, metres.
+        held: share of the time a foot in the air is held still, in ``(0, 1]``.
     """
     speeds = np.asarray(speeds, dtype=np.float64)
     p = np.clip(np.asarray(probabilities, dtype=np.float64), 0.0, 1.0)
     if speeds.ndim != 3 or speeds.shape[:2] != p.shape:
         raise ValueError(f"speeds must be {p.shape + ('P',)}, got {speeds.shape}")
     noise = np.broadcast_to(np.asarray(noise, dtype=np.float64), speeds.shape)
-    if not (contact_sigma > 0 and swing > 0 and np.all(noise >= 0)):
-        raise ValueError(f"speed spreads must be positive, got {contact_sigma}, {swing} and noise down to {noise.min()}")
+    if not (contact_sigma > 0 and swing > 0 and air > 0 and 0 < held <= 1 and np.all(noise >= 0)):
+        raise ValueError(f"spreads must be positive and held in (0, 1], got contact {contact_sigma}, swing {swing}, "
+                         f"air {air}, held {held} and noise down to {noise.min()}")
     planted = np.hypot(contact_sigma, noise)
     known = np.isfinite(speeds) & (planted < swing)
     planted = np.where(known, planted, 1.0)
     v2 = np.where(known, speeds, 0.0) ** 2
-    log_ratio = 3.0 * np.log(swing / planted) - 0.5 * v2 * (1.0 / planted**2 - 1.0 / swing**2)
-    log_ratio = np.where(known, np.minimum(log_ratio, 0.0), -np.inf).max(-1)
+    still = np.where(known, 3.0 * np.log(swing / planted) - 0.5 * v2 * (1.0 / planted**2 - 1.0 / swing**2), 0.0)
+    level = np.zeros(speeds.shape)
+    cost = np.zeros(speeds.shape)  # log of what being held still costs a foot in the air
+    if heights is not None:
+        heights = np.asarray(heights, dtype=np.float64)
+        if heights.shape != speeds.shape:
+            raise ValueError(f"heights must be {speeds.shape}, got {heights.shape}")
+        spread = np.broadcast_to(np.asarray(height_noise, dtype=np.float64), speeds.shape)
+        resting, lifted = np.hypot(FLOOR_HEIGHT_NOISE, spread), np.hypot(air, spread)
+        measured = known & np.isfinite(heights) & np.isfinite(spread)
+        h2 = np.where(measured, heights, 0.0) ** 2
+        level = np.where(measured, np.log(lifted / resting) - 0.5 * h2 * (1.0 / resting**2 - 1.0 / lifted**2), 0.0)
+        cost = np.where(measured, np.log(held) * (1.0 - (resting / lifted) ** 2), 0.0)
+    log_ratio = still + level - np.maximum(0.0, still + cost)
+    log_ratio = np.where(known, log_ratio, -np.inf).max(-1)
     ratio = np.where(np.isfinite(log_ratio), np.exp(log_ratio), 1.0)
     return p * ratio / np.maximum(p * ratio + 1.0 - p, 1e-12)
 
@@ -563,25 +604,32 @@ def _speed_noise_gain(fps: float) -> float:
 
 
 def _measured_contacts(problem: _Problem, options: RefineOptions) -> torch.Tensor:
-    """``(T, 2)`` the problem's contacts given the speeds of its calibration-stage joints
-    (:func:`contacts_given_speeds`); each joint's speed is as uncertain as the views leave its
-    position (its tie's weakest direction, :func:`_point_tie`, through the speed's smoothing);
-    unchanged where a view moves (the world's drift is then not fixed well enough to tell a foot's
-    speed)."""
+    """``(T, 2)`` the problem's contacts given the speeds and heights of its calibration-stage joints
+    (:func:`contacts_given_measurements`); each joint is as uncertain as the views leave its position
+    (its tie's weakest direction, :func:`_point_tie`; its speed through the speed's smoothing); the
+    big toes' heights are above the floor through the resting ones (:func:`flex2anim.floor.heights_above_floor`,
+    up hinted by the cameras' mean up: cameras stand roughly upright; none where no floor is found).  Unchanged where a view moves (the world's drift is then not fixed well enough to tell a
+    foot's speed)."""
     if problem.points is None or problem.point_tie is None or bool(problem.moving.any()) or problem.uv.shape[1] < 2:
         return problem.contacts
     feet = [i for foot in FOOT_INPUTS for i in foot]
+    shape = (-1, len(FOOT_INPUTS), 2)
     points = tensor_to_numpy(problem.points[:, feet]).astype(np.float64)  # (T, 4, 3)
     weakest = tensor_to_numpy(torch.linalg.eigvalsh(problem.point_tie[:, feet].double())[..., 0])  # (T, 4), m^-2
     with np.errstate(divide="ignore", invalid="ignore"):
         spread = np.sqrt(options.point_tie_gain / np.maximum(weakest, 0.0))  # m, where the tie is the views'
-    spread = np.where(np.isnan(spread), np.inf, spread)  # a tie with no finite direction: no evidence
-    noise = _speed_noise_gain(problem.fps) * spread
+    spread = np.where(np.isnan(spread), np.inf, spread).reshape(shape)  # a tie with no finite direction: no evidence
     speeds = foot_speeds(points, problem.fps)
     seen = (tensor_to_numpy(problem.weight[:, :, feet]) > 0).sum(0) >= 2
-    speeds = np.where(seen, speeds, np.nan).reshape(-1, len(FOOT_INPUTS), 2)
-    contacts = contacts_given_speeds(tensor_to_numpy(problem.contacts), speeds, noise.reshape(speeds.shape),
-                                     np.hypot(options.contact_sigma, FOOT_SPEED_NOISE))
+    speeds = np.where(seen, speeds, np.nan).reshape(shape)
+    # Heights of the big toes (the ball of a planted foot is on the floor; an ankle's resting height
+    # varies with how the foot is pitched) above the floor through the resting ones.
+    up = -tensor_to_numpy(problem.cam_rot0[:, 0, :, 1]).astype(np.float64).mean(0)
+    toes = heights_above_floor(points.reshape(shape + (3,))[:, :, 1], (speeds[:, :, 1] < RESTING_SPEED)
+                               & np.isfinite(spread[:, :, 1]), up)
+    heights = None if toes is None else np.stack([toes, toes], axis=-1)
+    contacts = contacts_given_measurements(tensor_to_numpy(problem.contacts), speeds, _speed_noise_gain(problem.fps) * spread,
+                                           np.hypot(options.contact_sigma, FOOT_SPEED_NOISE), heights, spread)
     return torch.as_tensor(contacts, dtype=problem.contacts.dtype, device=problem.contacts.device)
 
 
@@ -1017,10 +1065,14 @@ def _refine(
                 progress(window[3] - window[2])
     root_cam_rot = out["root_rot_cam"]
     dropped = (network.contacts >= 0.5) & (out["contacts"] < 0.5)
+    gained = (network.contacts < 0.5) & (out["contacts"] >= 0.5)
     for foot, side in enumerate(("left", "right")):
         if dropped[:, foot].any():
-            notes += (f"contacts: the views show the {side} foot moving in {int(dropped[:, foot].sum())} frames the "
-                      "network had it planted: not in contact there",)
+            notes += (f"contacts: the views show the {side} foot moving or off the floor in {int(dropped[:, foot].sum())} "
+                      "frames the network had it planted: not in contact there",)
+        if gained[:, foot].any():
+            notes += (f"contacts: the views show the {side} foot resting on the floor in {int(gained[:, foot].sum())} "
+                      "frames the network had it lifted: in contact there",)
     root_cam_pos = out["root_pos_cam"]
     squared = _squared_from_tracks(out["local"], bones, root_cam_rot, root_cam_pos, focal, uv)
     refined_px = _medians_px(squared, confidence * view_weight[:, None, None], pixel_scale)

@@ -18,7 +18,7 @@ from flex2anim.cleanup import (
     remove_foot_skate,
     smooth_quaternions,
 )
-from flex2anim.floor import fit_floor_plane, floor_lift, sole_heights
+from flex2anim.floor import fit_floor_plane, floor_lift, heights_above_floor, sole_heights
 from flex2anim.motion import CameraTracks, Motion, camera_poses
 from flex2anim.skeleton import FOOT_JOINTS
 
@@ -174,3 +174,22 @@ def test_a_swinging_foot_labelled_in_contact_is_dropped() -> None:
     assert labels[:, 1].all()
     assert not labels[17:23, 0].any()
     assert labels[:12, 0].all() and labels[28:, 0].all()
+
+
+def test_heights_above_floor_come_from_the_resting_points() -> None:
+    """A floor tilted 10 degrees, toes resting on it with one foot lifted 30 cm and held still from
+    frame 20: heights along the floor's normal (the lifted foot is not taken for the floor)."""
+    rng = np.random.default_rng(0)
+    tilt = Rotation.from_rotvec([np.radians(10.0), 0.0, 0.0]).as_matrix()
+    ground = np.c_[rng.uniform(-0.5, 0.5, (40, 1)), np.zeros((40, 1)), rng.uniform(-0.5, 0.5, (40, 1))]
+    toes = np.repeat(ground[:, None], 2, axis=1)
+    toes[20:, 1] += [0.0, 0.3, 0.0]
+    toes = toes @ tilt.T
+    still = np.ones((40, 2), dtype=bool)
+    heights = heights_above_floor(toes, still, np.array([0.0, 1.0, 0.0]))
+    np.testing.assert_allclose(heights[:, 0], 0.0, atol=1e-9)
+    np.testing.assert_allclose(heights[:20, 1], 0.0, atol=1e-9)
+    np.testing.assert_allclose(heights[20:, 1], 0.3, atol=1e-9)
+    assert heights_above_floor(toes, np.zeros_like(still), np.array([0.0, 1.0, 0.0])) is None
+    with pytest.raises(ValueError, match="points must be"):
+        heights_above_floor(toes, still[:, 0], np.array([0.0, 1.0, 0.0]))

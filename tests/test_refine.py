@@ -16,7 +16,7 @@ from flex2anim.evaluation.synthetic import synthetic_sample
 from flex2anim.inference import RunOptions, image_unit_keypoints, reconstruct_joints
 from flex2anim.refine import (
     NetworkAnswer, RefineOptions, _facing_doubt, _hat_basis, _pose_change_mm, _same_cameras, body_points,
-    contacts_given_speeds, refine,
+    contacts_given_measurements, refine,
 )
 from flex2anim.rotations import rotvec_to_matrix
 from flex2anim.cleanup import foot_speeds
@@ -441,22 +441,41 @@ def test_coarse_corrections_interpolate_their_knots_linearly(frames: int) -> Non
 
 
 def test_contact_probabilities_only_fall_where_the_foot_is_measured_moving() -> None:
+    """Speeds alone (no floor found): a contact is only taken away."""
     prior = np.tile([0.9, 0.2], (6, 1))
     speeds = np.repeat(np.array([0.0, 0.3, 0.7, 2.0, np.nan, 2.0])[:, None, None], 2, axis=1)  # (6, 2, 1)
     noise = np.array([0.1, 0.1, 0.1, 0.1, 0.1, 3.0])[:, None, None]
-    posterior = contacts_given_speeds(prior, speeds, noise, contact_sigma=0.1)
+    posterior = contacts_given_measurements(prior, speeds, noise, contact_sigma=0.1)
     np.testing.assert_allclose(posterior[[0, 1, 4, 5]], prior[[0, 1, 4, 5]])  # still, unmeasured, or no evidence
     assert posterior[2, 0] < 0.1 and posterior[3].max() < 1e-6  # a moving foot loses its contact
-    ramp = contacts_given_speeds(np.full((50, 1), 0.9), np.linspace(0, 3, 50)[:, None, None], 0.1, 0.1)
+    ramp = contacts_given_measurements(np.full((50, 1), 0.9), np.linspace(0, 3, 50)[:, None, None], 0.1, 0.1)
     assert np.all(np.diff(ramp, axis=0) <= 0)
     # One still point of a foot is enough; more noise, less evidence.
-    both = contacts_given_speeds(prior[:1], np.array([[[2.0, 0.0], [2.0, np.nan]]]), 0.1, 0.1)
+    both = contacts_given_measurements(prior[:1], np.array([[[2.0, 0.0], [2.0, np.nan]]]), 0.1, 0.1)
     assert both[0, 0] == pytest.approx(0.9) and both[0, 1] < 1e-6
-    assert (contacts_given_speeds(prior, speeds, 0.3, 0.1)[2] > posterior[2]).all()
+    assert (contacts_given_measurements(prior, speeds, 0.3, 0.1)[2] > posterior[2]).all()
     with pytest.raises(ValueError, match="positive"):
-        contacts_given_speeds(prior, speeds, -1.0, contact_sigma=0.1)
+        contacts_given_measurements(prior, speeds, -1.0, contact_sigma=0.1)
     with pytest.raises(ValueError, match="speeds must be"):
-        contacts_given_speeds(prior, speeds[..., 0], 0.1, contact_sigma=0.1)
+        contacts_given_measurements(prior, speeds[..., 0], 0.1, contact_sigma=0.1)
+    with pytest.raises(ValueError, match="heights must be"):
+        contacts_given_measurements(prior, speeds, 0.1, 0.1, heights=np.zeros((6, 2)))
+
+
+def test_a_foot_measured_at_rest_on_the_floor_gains_the_contact() -> None:
+    """With heights above the floor: still and at its resting level, a foot is planted whatever the
+    network read; still but well above it, or moving at the level, it is not; a height measured no
+    better than a foot in the air spreads tells next to nothing."""
+    prior = np.array([[0.1], [0.9], [0.1], [0.9], [0.1]])
+    speeds = np.array([0.05, 0.05, 2.0, 0.05, 0.05])[:, None, None]
+    heights = np.array([0.01, 0.25, 0.0, np.nan, 0.01])[:, None, None]
+    height_noise = np.array([0.01, 0.01, 0.01, 0.01, 2.0])[:, None, None]
+    posterior = contacts_given_measurements(prior, speeds, 0.05, 0.1, heights=heights, height_noise=height_noise)[:, 0]
+    assert posterior[0] > 0.75  # resting on the floor: the network's miss is undone (prior 0.1)
+    assert posterior[1] < 0.01  # held still in the air
+    assert posterior[2] < 1e-6  # sliding fast at floor level
+    assert posterior[3] == pytest.approx(0.9)  # no height: speed alone cannot add a contact
+    assert prior[4, 0] <= posterior[4] < 0.12  # a vague height: next to no evidence (speed alone adds none)
 
 
 def _frozen_from(sample: dict, frame: int) -> dict:
@@ -485,7 +504,7 @@ def test_a_foot_the_views_show_moving_loses_the_contact_the_network_gave_it() ->
     moving[[0, -1]] = False  # the end frames' speeds are one-sided
     assert moving.sum() >= 10 and still.sum() >= 10
     assert result.contacts[moving].max() < 0.1
-    np.testing.assert_allclose(result.contacts[still], 0.8, atol=0.02)
+    assert result.contacts[still].min() >= 0.78  # kept (and surer where the views show the toes resting on the floor)
 
 
 def test_a_clip_longer_than_a_window_is_refined_window_by_window() -> None:
