@@ -517,8 +517,9 @@ FOOT_SPEED_NOISE = 0.1
 SWING_SPEED = 1.5
 #: Spread of a planted foot point's height about its resting level, metres.
 FLOOR_HEIGHT_NOISE = 0.03
-#: Height spread above its resting level of a foot point in the air, metres.
-AIR_HEIGHT = 0.3
+#: Height spread above its resting level of a foot point in the air, metres (a walking swing clears the
+#: floor by centimetres, a step up by some 15 cm).
+AIR_HEIGHT = 0.1
 #: Share of the time a foot in the air is held still (a balance, a pose), not swinging.
 HELD_STILL = 0.2
 #: A foot point slower than this, m/s, is taken as resting when the floor is fitted.
@@ -542,10 +543,11 @@ def contacts_given_measurements(probabilities: np.ndarray, speeds: np.ndarray, n
 
     In contact a point is still (3D velocity isotropic, spread ``s = sqrt(contact_sigma^2 +
     noise^2)``) at its resting level (height spread ``h = sqrt(FLOOR_HEIGHT_NOISE^2 +
-    height_noise^2)``); in the air it swings (velocity spread ``swing``) or is held still (spread
-    ``s``), whichever explains the speed better, its height spread ``a = sqrt(air^2 +
-    height_noise^2)`` either way; being held still costs a factor ``held`` (its share of the time in
-    the air), as far as the height tells the two apart (the factor's log scaled by ``1 - h^2 / a^2``).
+    height_noise^2)``).  In the air it either swings (velocity spread ``swing``; its height tells it
+    from a contact no better than its speed does: a swing starts and ends at the floor) or is held
+    still (spread ``s``) off the floor (height spread ``a = sqrt(air^2 + height_noise^2)``), at a
+    cost of ``held`` (its share of the time in the air, its log scaled by ``1 - h^2 / a^2``: as far
+    as the height tells it from a contact); whichever of the two explains the point better counts.
     So without a height (``heights`` not given, NaN, or no better than ``air``) speed only takes a
     contact away (a foot still in the air cannot be told from a planted one; above about 0.5 m/s with
     ``contact_sigma = noise = 0.1`` it is gone), and with one, a foot measured still at its resting
@@ -583,12 +585,13 @@ def contacts_given_measurements(probabilities: np.ndarray, speeds: np.ndarray, n
         if heights.shape != speeds.shape:
             raise ValueError(f"heights must be {speeds.shape}, got {heights.shape}")
         spread = np.broadcast_to(np.asarray(height_noise, dtype=np.float64), speeds.shape)
-        resting, lifted = np.hypot(FLOOR_HEIGHT_NOISE, spread), np.hypot(air, spread)
         measured = known & np.isfinite(heights) & np.isfinite(spread)
+        spread = np.where(measured, spread, 0.0)
+        resting, lifted = np.hypot(FLOOR_HEIGHT_NOISE, spread), np.hypot(air, spread)
         h2 = np.where(measured, heights, 0.0) ** 2
         level = np.where(measured, np.log(lifted / resting) - 0.5 * h2 * (1.0 / resting**2 - 1.0 / lifted**2), 0.0)
         cost = np.where(measured, np.log(held) * (1.0 - (resting / lifted) ** 2), 0.0)
-    log_ratio = still + level - np.maximum(0.0, still + cost)
+    log_ratio = still - np.maximum(0.0, still + cost - level)
     log_ratio = np.where(known, log_ratio, -np.inf).max(-1)
     ratio = np.where(np.isfinite(log_ratio), np.exp(log_ratio), 1.0)
     return p * ratio / np.maximum(p * ratio + 1.0 - p, 1e-12)
@@ -606,10 +609,11 @@ def _speed_noise_gain(fps: float) -> float:
 def _measured_contacts(problem: _Problem, options: RefineOptions) -> torch.Tensor:
     """``(T, 2)`` the problem's contacts given the speeds and heights of its calibration-stage joints
     (:func:`contacts_given_measurements`); each joint is as uncertain as the views leave its position
-    (its tie's weakest direction, :func:`_point_tie`; its speed through the speed's smoothing); the
-    big toes' heights are above the floor through the resting ones (:func:`flex2anim.floor.heights_above_floor`,
-    up hinted by the cameras' mean up: cameras stand roughly upright; none where no floor is found).  Unchanged where a view moves (the world's drift is then not fixed well enough to tell a
-    foot's speed)."""
+    (its tie's weakest direction, :func:`_point_tie`; its speed through the speed's smoothing); a
+    foot's height is its big toe's above the floor through the resting toes
+    (:func:`flex2anim.floor.heights_above_floor`, up hinted by the cameras' mean up: cameras stand
+    roughly upright; no heights where no floor is found).  Unchanged where a view moves (the world's
+    drift is then not fixed well enough to tell a foot's speed)."""
     if problem.points is None or problem.point_tie is None or bool(problem.moving.any()) or problem.uv.shape[1] < 2:
         return problem.contacts
     feet = [i for foot in FOOT_INPUTS for i in foot]

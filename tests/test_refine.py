@@ -471,7 +471,7 @@ def test_a_foot_measured_at_rest_on_the_floor_gains_the_contact() -> None:
     heights = np.array([0.01, 0.25, 0.0, np.nan, 0.01])[:, None, None]
     height_noise = np.array([0.01, 0.01, 0.01, 0.01, 2.0])[:, None, None]
     posterior = contacts_given_measurements(prior, speeds, 0.05, 0.1, heights=heights, height_noise=height_noise)[:, 0]
-    assert posterior[0] > 0.75  # resting on the floor: the network's miss is undone (prior 0.1)
+    assert posterior[0] > 0.5  # resting on the floor: the network's miss is undone (prior 0.1)
     assert posterior[1] < 0.01  # held still in the air
     assert posterior[2] < 1e-6  # sliding fast at floor level
     assert posterior[3] == pytest.approx(0.9)  # no height: speed alone cannot add a contact
@@ -505,6 +505,20 @@ def test_a_foot_the_views_show_moving_loses_the_contact_the_network_gave_it() ->
     assert moving.sum() >= 10 and still.sum() >= 10
     assert result.contacts[moving].max() < 0.1
     assert result.contacts[still].min() >= 0.78  # kept (and surer where the views show the toes resting on the floor)
+
+
+def test_a_foot_the_views_show_resting_on_the_floor_gains_the_contact_the_network_missed() -> None:
+    """The subject holds one pose (seed 1: the right big toe on the floor, the left one 9 cm up) and
+    the network reads both feet as lifted (0.1): the refined contacts put the right foot on the floor
+    and leave the left one lifted."""
+    sample = _frozen_from(synthetic_sample(np.random.default_rng(1), 3, FRAMES), 0)
+    answer, focal = _exact_answer(sample, np.full((FRAMES, 2), 0.1))
+    result = _refined_from_perturbed(sample, answer, focal, RefineOptions(rig="static", focal_fixed=True))
+    assert result.refined
+    toe_heights = sample["points_world"][0, [POINT_NAMES.index("LeftToeEnd"), POINT_NAMES.index("RightToeEnd")], 1]
+    assert toe_heights[1] < 0.01 and toe_heights[0] > 0.08  # the pose this test is about
+    assert result.contacts[:, 1].min() > 0.5 and result.contacts[:, 0].max() < 0.2
+    assert any("right foot resting on the floor" in note for note in result.notes)
 
 
 def test_a_clip_longer_than_a_window_is_refined_window_by_window() -> None:
