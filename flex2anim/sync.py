@@ -10,8 +10,8 @@ makes them one consistent multi-view recording is found:
   the face keypoints (so without the head joint, and the head top where the layout has none): the face
   turns with the head more than with the body, and detectors place it least alike across views (on the
   Pose2Sim demo's MediaPipe detections, 10 rather than 7 of the 12 cut sets of
-  ``benchmarks/video_detection.py`` had every offset within one frame; OpenPose's stayed within 0.6
-  frame either way);
+  ``benchmarks/video_detection.py`` had every offset within one frame, on the detections of the
+  machine that measured it: they differ between machines; OpenPose's stayed within 0.6 frame either way);
 * the cameras stand still and see one person, so at the right lag every joint of every shared
   frame is a correspondence of one rigid two-view geometry: ``x_b^T F x_a = 0`` for a single
   fundamental matrix ``F``. At a wrong lag the poses differ and no ``F`` fits them all;
