@@ -122,8 +122,8 @@ def floor_lift(lowest: np.ndarray, frames: int = 3) -> np.ndarray:
     return gaussian_filter1d(maximum_filter1d(need, size=2 * frames + 1, mode="nearest"), frames / 2.0, mode="nearest")
 
 
-#: Still points this far (metres, along the up hint) above the lowest ones are not taken for the
-#: floor (a foot held still in the air).
+#: Still points this far (metres, along the plane's normal) above the lowest ones are not taken for
+#: the floor (a foot held still in the air).
 _FLOOR_BAND = 0.05
 #: Rounds of the floor fit, each on the band along the plane found before.
 _FLOOR_ROUNDS = 3
