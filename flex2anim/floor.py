@@ -15,6 +15,8 @@ from flex2anim.skeleton import ANKLE_JOINTS, FOOT_JOINTS, Skeleton
 
 #: End sites at the tips of the toes (left, right).
 TOE_END_NAMES = ("LeftToeEnd", "RightToeEnd")
+#: Least still points a floor is fitted to (and standing frames a body's up is averaged over).
+MIN_FLOOR_POINTS = 10
 
 
 @dataclass(frozen=True)
@@ -52,6 +54,25 @@ def sole_heights(points: np.ndarray, skeleton: Skeleton, up: np.ndarray = WORLD_
     toe_ends = [skeleton.num_joints + skeleton.end_site_names.index(name) for name in TOE_END_NAMES]
     heel = heights[:, list(ANKLE_JOINTS)] - heel_drop
     return np.minimum(np.minimum(heel, heights[:, list(FOOT_JOINTS)]), heights[:, toe_ends])
+
+
+def spine_up(lower: np.ndarray, upper: np.ndarray, standing: np.ndarray | None = None,
+             min_frames: int = MIN_FLOOR_POINTS) -> np.ndarray | None:
+    """``(3,)`` unit mean direction from ``(T, 3)`` ``lower`` points (the hips) to ``upper`` ones
+    (the neck): the up of a body standing roughly upright.
+
+    Averaged over the ``standing`` frames (``(T,)`` bool, e.g. both feet in contact) when there are
+    at least ``min_frames`` of them, else over all frames; ``None`` where the directions disagree
+    too much to have a mean (its length under 0.3: a body lying, turning over).
+    """
+    spine = np.asarray(upper, dtype=np.float64) - np.asarray(lower, dtype=np.float64)
+    spine = spine / np.maximum(np.linalg.norm(spine, axis=-1, keepdims=True), 1e-9)
+    if standing is not None and np.sum(standing) >= min_frames:
+        spine = spine[np.asarray(standing, dtype=bool)]
+    spine = spine[np.all(np.isfinite(spine), axis=-1)]
+    mean = spine.mean(axis=0) if len(spine) else np.zeros(3)
+    norm = np.linalg.norm(mean)
+    return None if norm < 0.3 else mean / norm
 
 
 def fit_floor_plane(
@@ -127,8 +148,6 @@ def floor_lift(lowest: np.ndarray, frames: int = 3) -> np.ndarray:
 _FLOOR_BAND = 0.05
 #: Rounds of the floor fit, each on the band along the plane found before.
 _FLOOR_ROUNDS = 3
-#: Least still points a floor is fitted to.
-MIN_FLOOR_POINTS = 10
 
 
 def heights_above_floor(points: np.ndarray, still: np.ndarray, up_hint: np.ndarray,

@@ -58,7 +58,7 @@ from flex2anim.camera import cameras_to_root_tracks, project, root_tracks_to_cam
 from flex2anim.cleanup import foot_speeds
 from flex2anim.epipolar import estimate_cameras
 from flex2anim.errors import InputError
-from flex2anim.floor import heights_above_floor
+from flex2anim.floor import heights_above_floor, spine_up
 from flex2anim.kinematics import end_site_positions, forward_kinematics, global_rotations_to_positions
 from flex2anim.rotations import procrustes_align, rotation_angle_deg, rotation_between, rotvec_to_matrix
 from flex2anim.triangulation import consensus_triangulation, projection_matrices, reprojection_errors, triangulate
@@ -131,7 +131,7 @@ class RefineOptions:
     root_rotation_sigma: float = 0.5
     bone_sigma: float = 0.15
     acceleration_sigma: float = 6.0
-    point_acceleration_sigma: float = 10.0
+    point_acceleration_sigma: float = 6.0
     camera_acceleration_sigma: float = 6.0
     contact_sigma: float = 0.1
     point_sigma: float = 0.005
@@ -606,14 +606,29 @@ def _speed_noise_gain(fps: float) -> float:
     return float(np.linalg.norm(foot_speeds(impulse, fps)[:, 0]))
 
 
+_PELVIS, _THORAX = INPUT_JOINT_NAMES.index("pelvis"), INPUT_JOINT_NAMES.index("thorax")
+
+
+def _up_hint(problem: _Problem) -> np.ndarray:
+    """``(3,)`` rough world up of a static rig: the bisector of the cameras' mean up (cameras stand
+    roughly upright, but tilt towards the subject, and two views' tilts do not cancel) and the
+    calibration-stage body's mean up while both feet are planted (:func:`flex2anim.floor.spine_up`;
+    a standing body leans: a balance, a bow); the cameras' alone where the body gives none."""
+    cameras = -tensor_to_numpy(problem.cam_rot0[:, 0, :, 1]).astype(np.float64).mean(0)
+    cameras = cameras / np.linalg.norm(cameras)
+    points = tensor_to_numpy(problem.points).astype(np.float64)
+    body = spine_up(points[:, _PELVIS], points[:, _THORAX], tensor_to_numpy(problem.contacts).min(-1) >= 0.5)
+    return cameras if body is None else (cameras + body) / np.linalg.norm(cameras + body)
+
+
 def _measured_contacts(problem: _Problem, options: RefineOptions) -> torch.Tensor:
     """``(T, 2)`` the problem's contacts given the speeds and heights of its calibration-stage joints
     (:func:`contacts_given_measurements`); each joint is as uncertain as the views leave its position
     (its tie's weakest direction, :func:`_point_tie`; its speed through the speed's smoothing); a
     foot's height is its big toe's above the floor through the resting toes
-    (:func:`flex2anim.floor.heights_above_floor`, up hinted by the cameras' mean up: cameras stand
-    roughly upright; no heights where no floor is found).  Unchanged where a view moves (the world's
-    drift is then not fixed well enough to tell a foot's speed)."""
+    (:func:`flex2anim.floor.heights_above_floor`, up hinted by :func:`_up_hint`; no heights where no
+    floor is found).  Unchanged where a view moves (the world's drift is then not fixed well enough
+    to tell a foot's speed)."""
     if problem.points is None or problem.point_tie is None or bool(problem.moving.any()) or problem.uv.shape[1] < 2:
         return problem.contacts
     feet = [i for foot in FOOT_INPUTS for i in foot]
@@ -628,9 +643,8 @@ def _measured_contacts(problem: _Problem, options: RefineOptions) -> torch.Tenso
     speeds = np.where(seen, speeds, np.nan).reshape(shape)
     # Heights of the big toes (the ball of a planted foot is on the floor; an ankle's resting height
     # varies with how the foot is pitched) above the floor through the resting ones.
-    up = -tensor_to_numpy(problem.cam_rot0[:, 0, :, 1]).astype(np.float64).mean(0)
     toes = heights_above_floor(points.reshape(shape + (3,))[:, :, 1], (speeds[:, :, 1] < RESTING_SPEED)
-                               & np.isfinite(spread[:, :, 1]), up)
+                               & np.isfinite(spread[:, :, 1]), _up_hint(problem))
     heights = None if toes is None else np.stack([toes, toes], axis=-1)
     contacts = contacts_given_measurements(tensor_to_numpy(problem.contacts), speeds, _speed_noise_gain(problem.fps) * spread,
                                            np.hypot(options.contact_sigma, FOOT_SPEED_NOISE), heights, spread)
@@ -674,8 +688,12 @@ def _bundle_adjusted(problem: _Problem, start: torch.Tensor, options: RefineOpti
     )
     solved = adjust(bundle, settings, deadline)
     solved = replace(solved, points=_agreed_points(solved, options))
-    # The joints smoothed in time, each frame weighted by how well the views fix it.
-    information = point_information(solved, settings, options.robust_end).cpu().numpy()
+    # The joints smoothed in time, each frame weighted by how well the views fix it, each view's
+    # detections by the noise they showed (:func:`_view_precision`).
+    noise_weight = _view_precision(squared_errors(solved).cpu().numpy(), solved.weight.cpu().numpy(), options)
+    weighed = replace(solved, weight=solved.weight * torch.as_tensor(noise_weight, dtype=solved.weight.dtype,
+                                                                     device=solved.weight.device)[:, None, None])
+    information = point_information(weighed, settings, options.robust_end).cpu().numpy()
     smoothed = smooth_points(solved.points.cpu().numpy(), information, problem.fps, options.point_acceleration_sigma)
     solved = replace(solved, points=torch.as_tensor(smoothed, device=solved.points.device))
     dtype = problem.uv.dtype

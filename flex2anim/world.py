@@ -14,14 +14,13 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from flex2anim.camera import CAMERA_UP, WORLD_UP
-from flex2anim.floor import FloorPlane, fit_floor_plane, sole_heights
+from flex2anim.floor import MIN_FLOOR_POINTS, FloorPlane, fit_floor_plane, sole_heights, spine_up
 from flex2anim.kinematics import skeleton_points_chunked
 from flex2anim.errors import InputError
 from flex2anim.motion import Motion
 from flex2anim.rotations import matrix_to_quat, rotation_between
 from flex2anim.skeleton import FOOT_JOINTS, JOINT_NAMES, Skeleton
 
-_MIN_FLOOR_POINTS = 10
 _HIPS, _NECK = JOINT_NAMES.index("Hips"), JOINT_NAMES.index("Neck")
 
 
@@ -68,18 +67,11 @@ def reference_view_index(names: tuple[str, ...], confidences: np.ndarray, choice
 
 
 def body_up(points: np.ndarray, standing: np.ndarray | None = None) -> np.ndarray:
-    """``(3,)`` unit mean direction from the hips to the neck of ``(T, J + E, 3)`` points.
-
-    Averaged over the ``standing`` frames (``(T,)`` bool, e.g. both feet in contact) when there
-    are at least 10 of them, else over all frames; the camera's up when the mean is degenerate.
-    """
-    spine = points[:, _NECK] - points[:, _HIPS]
-    spine = spine / np.maximum(np.linalg.norm(spine, axis=-1, keepdims=True), 1e-9)
-    if standing is not None and np.sum(standing) >= _MIN_FLOOR_POINTS:
-        spine = spine[np.asarray(standing, dtype=bool)]
-    mean = spine.mean(axis=0)
-    norm = np.linalg.norm(mean)
-    return CAMERA_UP.copy() if norm < 0.3 else mean / norm
+    """``(3,)`` unit mean direction from the hips to the neck of ``(T, J + E, 3)`` points
+    (:func:`flex2anim.floor.spine_up`, over the ``standing`` frames where there are 10 of them); the
+    camera's up when the mean is degenerate."""
+    up = spine_up(points[:, _HIPS], points[:, _NECK], standing)
+    return CAMERA_UP.copy() if up is None else up
 
 
 def _yaw_to_face_z(forward: np.ndarray) -> np.ndarray:
@@ -127,7 +119,7 @@ def fit_world_alignment(
     floor = None
     if use_floor:
         hint = body_up(points, planted.all(axis=1))
-        if planted.sum() >= _MIN_FLOOR_POINTS:
+        if planted.sum() >= MIN_FLOOR_POINTS:
             floor = fit_floor_plane(feet[planted], hint)
         up, up_from = (hint, "body") if floor is None else (floor.normal, ("floor", "floor and body", "body")[2 - floor.constrained_axes])
     else:

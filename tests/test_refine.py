@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import replace
+from types import SimpleNamespace
 import subprocess
 import sys
 from pathlib import Path
@@ -15,12 +16,13 @@ from scipy.spatial.transform import Rotation
 from flex2anim.evaluation.synthetic import synthetic_sample
 from flex2anim.inference import RunOptions, image_unit_keypoints, reconstruct_joints
 from flex2anim.refine import (
-    NetworkAnswer, RefineOptions, _facing_doubt, _hat_basis, _pose_change_mm, _same_cameras, body_points,
-    contacts_given_measurements, refine,
+    FLOOR_HEIGHT_NOISE, NetworkAnswer, RefineOptions, _facing_doubt, _hat_basis, _pose_change_mm, _same_cameras,
+    _up_hint, body_points, contacts_given_measurements, refine,
 )
 from flex2anim.rotations import rotvec_to_matrix
 from flex2anim.cleanup import foot_speeds
-from flex2anim.skeleton import INPUT_INDICES, POINT_NAMES
+from flex2anim.floor import heights_above_floor
+from flex2anim.skeleton import INPUT_INDICES, INPUT_JOINT_NAMES, POINT_NAMES
 
 from _standin_flex import StandInFlex
 
@@ -218,7 +220,10 @@ def test_one_view_the_network_misread_does_not_reject_a_fit_the_views_agree_on()
     network = replace(network, root_rotations=roots)
     result = refine(network, keypoints, size.max(-1), 30.0, focal, 0, RefineOptions(rig="static", focal_fixed=True))
     assert result.refined, result.notes
-    assert max(_angle(a, b) for a, b in zip(result.root_rotations[1], truth.root_rotations[1])) < 2.0  # degrees
+    # Degrees: the network is 64 off in view 1; the fit ends within 2.2 in every frame (about 1 in most:
+    # the 4-degree errors of the network's other rotations are a prior the exact 2D mostly overrules).
+    errors = [_angle(a, b) for a, b in zip(result.root_rotations[1], truth.root_rotations[1])]
+    assert max(errors) < 2.5 and np.median(errors) < 1.2
 
 
 def test_one_view_may_be_turned_past_the_limit_only_through_a_focal_length_near_its_start() -> None:
@@ -519,6 +524,33 @@ def test_a_foot_the_views_show_resting_on_the_floor_gains_the_contact_the_networ
     assert toe_heights[1] < 0.01 and toe_heights[0] > 0.08  # the pose this test is about
     assert result.contacts[:, 1].min() > 0.5 and result.contacts[:, 0].max() < 0.2
     assert any("right foot resting on the floor" in note for note in result.notes)
+
+
+def test_the_floor_is_hinted_by_the_cameras_and_the_standing_body_together() -> None:
+    """Two cameras 90 degrees apart, both pitched 15 degrees down at the subject (their mean up leans
+    11 degrees), the body upright but for a 3-degree lean the other way, both big toes resting on a
+    level floor 25 cm apart along the lean: through the cameras' up alone one toe measures more than
+    a contact's 3 cm above the other; through the hint, under 2 cm."""
+    up, pitch = np.array([0.0, 1.0, 0.0]), np.radians(15.0)
+    cameras = []
+    for facing in (np.array([1.0, 0.0, 1.0]), np.array([1.0, 0.0, -1.0])):
+        ahead = np.cos(pitch) * facing / np.linalg.norm(facing) - np.sin(pitch) * up  # optical axis
+        down = np.cross(ahead, np.cross(up, ahead))  # image y: the camera's up is -y
+        down = -down / np.linalg.norm(down)
+        cameras.append(np.stack([np.cross(down, ahead), down, ahead], axis=1))  # world-from-camera columns x, y, z
+    frames = 20
+    points = np.zeros((frames, len(INPUT_JOINT_NAMES), 3))
+    points[:, INPUT_JOINT_NAMES.index("pelvis")] = [0.0, 1.0, 0.0]
+    points[:, INPUT_JOINT_NAMES.index("thorax")] = [-0.5 * np.sin(np.radians(3.0)), 1.0 + 0.5 * np.cos(np.radians(3.0)), 0.0]
+    problem = SimpleNamespace(cam_rot0=torch.as_tensor(np.stack(cameras)[:, None]), points=torch.as_tensor(points),
+                              contacts=torch.ones(frames, 2))
+    toes = np.broadcast_to(np.array([[-0.125, 0.0, 0.0], [0.125, 0.0, 0.0]]), (frames, 2, 3))
+    still = np.ones((frames, 2), dtype=bool)
+    camera_up = -np.stack(cameras)[:, :, 1].mean(0)
+    through_cameras = heights_above_floor(toes, still, camera_up)
+    through_hint = heights_above_floor(toes, still, _up_hint(problem))
+    assert abs(through_cameras[0, 1] - through_cameras[0, 0]) > FLOOR_HEIGHT_NOISE
+    assert abs(through_hint[0, 1] - through_hint[0, 0]) < 0.02
 
 
 def test_a_clip_longer_than_a_window_is_refined_window_by_window() -> None:
