@@ -1,0 +1,77 @@
+"""The refinement of `flex2anim eval` with some of its options changed: the "FLEX + refinement" row
+of one setting (views, exact or noisy 2D, static or moving cameras) on the benchmark's seeded
+samples, scored as `flex2anim eval` scores it, for tuning :class:`flex2anim.refine.RefineOptions`.
+
+Without ``--set`` it reproduces the page's row (the last digit can differ with the number of torch
+threads: ``--threads 1`` gives 42.57 mm where the page's noisy static 4-view row has 42.6); ``--per-sample`` adds
+one line per sample (the clip, MPJPE, PA-MPJPE, N-MPJPE, acceleration, contact F1, camera rotation
+and focal errors).
+
+    python benchmarks/refine_options.py --data ../shared/data/mocap/bandai --data ../shared/data/mocap/reactidle \\
+        --clips 8 --views 4 --noisy --moving --set point_acceleration_sigma=4
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import fields
+
+import numpy as np
+import torch
+
+from flex2anim.evaluation import suite
+from flex2anim.evaluation.mocap_eval import EvalConfig, load_clips, select_clip_files, setting_samples
+from flex2anim.model import load_model
+from flex2anim.refine import RefineOptions
+
+COLUMNS = ("mpjpe", "pa_mpjpe", "n_mpjpe", "accel", "contact_f1", "cam_rot", "focal")
+
+
+def parse_settings(items: list[str]) -> dict[str, float | int | bool | str]:
+    """``["name=value", ...]`` as :class:`RefineOptions` keyword arguments, each value of the field's type."""
+    types = {f.name: type(f.default) for f in fields(RefineOptions)}
+    out: dict[str, float | int | bool | str] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or name not in types:
+            raise SystemExit(f"--set {item!r}: expected name=value with name one of {', '.join(types)}")
+        kind = types[name]
+        out[name] = value.lower() in ("1", "true", "yes") if kind is bool else kind(value) if kind in (int, float, str) else float(value)
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--data", action="append", required=True, help="mocap folder (repeatable)")
+    parser.add_argument("--clips", type=int, default=8)
+    parser.add_argument("--views", type=int, default=4)
+    parser.add_argument("--noisy", action="store_true", help="detector-like 2D noise (default: exact 2D)")
+    parser.add_argument("--moving", action="store_true", help="moving cameras (default: static)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--set", dest="settings", action="append", default=[], metavar="NAME=VALUE",
+                        help="a RefineOptions field to change (repeatable)")
+    parser.add_argument("--per-sample", action="store_true")
+    parser.add_argument("--threads", type=int, help="torch threads (default: torch's; 1 to run several at once)")
+    args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    options = RefineOptions(**parse_settings(args.settings))
+    files = select_clip_files(args.data, args.clips, args.seed)
+    samples = setting_samples(load_clips(files), args.views, args.noisy, args.moving,
+                              EvalConfig(views=(args.views,), seed=args.seed))
+    method = suite.flex_refined_method(load_model(), options=options)
+    start = time.perf_counter()
+    outputs = [method(sample, np.random.default_rng([args.seed, i])) for i, sample in enumerate(samples)]
+    setting = f"{args.views} views, {'noisy' if args.noisy else 'exact'} 2D, {'moving' if args.moving else 'static'} cameras"
+    print(f"{setting}, {' '.join(args.settings) or 'default options'} ({time.perf_counter() - start:.0f} s):")
+    values = suite.score(outputs, samples)
+    print("  all: " + ", ".join(f"{key} {values[key]:.2f}" for key in COLUMNS))
+    if args.per_sample:
+        for file, output, sample in zip(files, outputs, samples):
+            one = suite.score([output], [sample])
+            print(f"  {file.name}: " + ", ".join(f"{key} {one[key]:.2f}" for key in COLUMNS))
+
+
+if __name__ == "__main__":
+    main()
