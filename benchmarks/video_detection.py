@@ -21,7 +21,10 @@ its figures).
    detection, reconstruction, BVH), with the default refinement and with ``--no-refine``.
 6. Accuracy against Pose2Sim's triangulation (PA-MPJPE on the 12 limb joints, as
    ``flex2anim eval --pose2sim`` does), the shipped model on these detections beside the same
-   model on the OpenPose detections, the network alone and refined.
+   model on the OpenPose detections, the network alone and refined; and each detection set
+   triangulated with the real calibration (DLT): how close those detections can come with the
+   cameras known (the reference is a triangulation of the OpenPose detections, so MediaPipe's own
+   placement of the joints counts against it).
 
 Usage::
 
@@ -45,7 +48,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from flex2anim.evaluation.pose2sim import (  # noqa: E402
-    demo_folder, flex_limb_points, flex_refined_limb_points, limb_reference, limb_scores, read_calibration, read_trc,
+    LIMB_INPUT, demo_folder, flex_limb_points, flex_refined_limb_points, limb_reference, limb_scores, read_calibration,
+    read_trc, triangulate_calibrated,
 )
 from flex2anim.keypoints import load_keypoints  # noqa: E402
 from flex2anim.keypoints.layouts import LAYOUTS, mirror_indices  # noqa: E402
@@ -246,7 +250,8 @@ def main() -> None:
             print(f"  4 x 100 frames -> BVH{' ' + extra[0] if extra else ''}: wall {wall:.1f} s, CPU {cpu:.1f} s (target <= 40 s)")
 
     print("\n6. PA-MPJPE (mm) against Pose2Sim's triangulation, 12 limb joints, shipped model, 4 views: "
-          "the network alone (--no-refine) and refined (what run does by default)")
+          "the network alone (--no-refine) and refined (what run does by default); the same detections "
+          "triangulated with the real calibration (DLT)")
     import torch
 
     from flex2anim.model.checkpoint import load_flex_model
@@ -255,13 +260,18 @@ def main() -> None:
     calibration = read_calibration(next((demo_folder() / "S00_Calibration").glob("*.toml")))
     trc = read_trc(next(p for p in sorted((TRIAL / "pose-3d").glob("*.trc")) if "filt" not in p.name))
     reference = limb_reference(trc)
-    for label, joints, sizes in (
-        ("OpenPose pose-associated", np.stack([keypoints_to_input_joints(v.keypoints, "body25b") for v in openpose.views]),
-         [(v.width, v.height) for v in openpose.views]),
+    def in_calibration_frames(keypoints: dict[str, np.ndarray]) -> np.ndarray:
+        return np.stack([keypoints_to_input_joints(to_openpose_pixels(keypoints[c], *mapping[c]), "mediapipe33")
+                         for c in CAMERAS])
+
+    openpose_joints = np.stack([keypoints_to_input_joints(v.keypoints, "body25b") for v in openpose.views])
+    for label, joints, sizes, calibrated in (
+        ("OpenPose pose-associated", openpose_joints, [(v.width, v.height) for v in openpose.views], openpose_joints),
         ("MediaPipe on the videos, swaps undone", np.stack([keypoints_to_input_joints(detections[c], "mediapipe33")
-                                                            for c in CAMERAS]), [probe_video(p).width for p in videos]),
+                                                            for c in CAMERAS]), [probe_video(p).width for p in videos],
+         in_calibration_frames(detections)),
         ("MediaPipe on the videos, as it is", np.stack([keypoints_to_input_joints(raw[c], "mediapipe33") for c in CAMERAS]),
-         [probe_video(p).width for p in videos]),
+         [probe_video(p).width for p in videos], in_calibration_frames(raw)),
     ):
         if label.startswith("MediaPipe"):
             sizes = [(w, 1920) for w in sizes]
@@ -272,8 +282,10 @@ def main() -> None:
                              reference[:frames], calibration)[0]
         refined, result = flex_refined_limb_points(model, joints[:, :frames], widths, heights, openpose.fps)
         refined_pa = limb_scores(refined, reference[:frames], calibration)[0]
+        world = triangulate_calibrated(calibrated[:, :frames], calibration)
+        dlt_pa = limb_scores(calibration.to_camera(world[:, LIMB_INPUT]), reference[:frames], calibration)[0]
         print(f"  {label}: network alone {raw_pa:.1f} mm, refined {refined_pa:.1f} mm "
-              f"({'kept' if result.refined else 'rejected'}; {frames} frames)")
+              f"({'kept' if result.refined else 'rejected'}; {frames} frames); DLT with the real calibration {dlt_pa:.1f} mm")
 
 
 if __name__ == "__main__":

@@ -300,6 +300,13 @@ def flex_refined_limb_points(
     return limbs, result
 
 
+def triangulate_calibrated(joints: np.ndarray, calibration: Calibration) -> np.ndarray:
+    """``(T, 19, 3)`` input joints in the calibration world (metres) from ``(K, T, 19, 3)`` pixel
+    keypoints of the calibration's ``K`` cameras (in its image frames), by confidence-weighted DLT
+    (:func:`flex2anim.triangulation.triangulate`; lens distortion ignored)."""
+    return triangulate(joints[..., :2], joints[..., 2], calibration.projections()[:, None])
+
+
 def limb_scores(pred_cam: np.ndarray, reference: np.ndarray, calibration: Calibration,
                 views: Sequence[int] | None = None) -> tuple[float, float]:
     """PA-MPJPE and hip-relative MPJPE (mm) of ``(V, T, 12, 3)`` limb joints in the frames of the
@@ -370,7 +377,7 @@ def evaluate_trial(
                                             float(np.mean([score[1] for score in scores])), frames,
                                             (float(np.min(pa)), float(np.max(pa))), len(scores),
                                             float(np.mean([score[2] for score in scores]))))
-        world = triangulate(joints[..., :2], joints[..., 2], calibration.projections()[:, None])
+        world = triangulate_calibrated(joints, calibration)
         every = list(range(len(joints)))
         rows.append(RealRow(trial.name, detections, "DLT, real calibration", len(joints),
                             *_scores(None, world[:, LIMB_INPUT], ref, calibration, every), frames))
