@@ -155,7 +155,8 @@ lengths).  A "–" means not applicable.
 Real recording: the methods on the Pose2Sim demo's real OpenPose detections, scored against
 Pose2Sim's own triangulation (`pose-3d/*.trc`) on the 12 limb joints; **DLT, real calibration**
 triangulates the same detections with the same calibration as that reference (near zero on the
-static trial by construction), and **DLT + IK, real calibration** fits the canonical skeleton (one
+static trial by construction; with fewer cameras than the reference used, the mean over every subset
+of them, as for FLEX), and **DLT + IK, real calibration** fits the canonical skeleton (one
 symmetric set of bone lengths, as every flex2anim answer has) to those points
 (`flex2anim.evaluation.ik_baseline.fit_skeleton`): what constant bones cost against a reference whose
 bones stretch from frame to frame (an indication, not a strict bound: the fit has its own

@@ -47,8 +47,11 @@ def test_a_trial_without_a_filtered_trc_is_scored_without_contacts(demo, trial, 
     unfiltered = "S00_P00_T01_BalancingTrial_0-100.trc"
     (copy / "pose-3d" / unfiltered).symlink_to(trial / "pose-3d" / unfiltered)
     calibration = pose2sim.read_calibration(demo / "S00_Calibration" / "Calib_qualisys.toml")
-    rows = pose2sim.evaluate_trial(copy, calibration, None)
+    rows = pose2sim.evaluate_trial(copy, calibration, None, view_counts=(2,))
     assert rows and all(np.isnan(r.contact_f1) and np.isfinite(r.pa_mpjpe) for r in rows)
+    # The calibrated methods on every camera pair too: their means lie within their ranges.
+    pairs = [r for r in rows if r.method.startswith("DLT") and r.views == 2]
+    assert len(pairs) == 4 and all(r.subsets == 6 and r.pa_range[0] <= r.pa_mpjpe <= r.pa_range[1] for r in pairs)
 
 
 def test_read_trc_rejects_other_files(tmp_path):

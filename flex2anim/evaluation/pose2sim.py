@@ -300,11 +300,24 @@ def flex_refined_limb_points(
     return limbs, result
 
 
-def triangulate_calibrated(joints: np.ndarray, calibration: Calibration) -> np.ndarray:
+def triangulate_calibrated(joints: np.ndarray, calibration: Calibration, views: Sequence[int] | None = None) -> np.ndarray:
     """``(T, 19, 3)`` input joints in the calibration world (metres) from ``(K, T, 19, 3)`` pixel
-    keypoints of the calibration's ``K`` cameras (in its image frames), by confidence-weighted DLT
-    (:func:`flex2anim.triangulation.triangulate`; lens distortion ignored)."""
-    return triangulate(joints[..., :2], joints[..., 2], calibration.projections()[:, None])
+    keypoints of the calibration's cameras ``views`` (default: all, in order; in its image frames),
+    by confidence-weighted DLT (:func:`flex2anim.triangulation.triangulate`; lens distortion ignored)."""
+    projections = calibration.projections()
+    projections = projections if views is None else projections[list(views)]
+    if len(projections) != len(joints):
+        raise ValueError(f"{len(joints)} views of keypoints for {len(projections)} cameras")
+    return triangulate(joints[..., :2], joints[..., 2], projections[:, None])
+
+
+def _subsets_row(trial: str, detections: str, method: str, views: int, scores: Sequence[tuple[float, ...]],
+                 frames: int) -> RealRow:
+    """A row of the means over camera subsets of ``(PA-MPJPE, MPJPE[, contact F1])`` scores."""
+    pa = [score[0] for score in scores]
+    f1 = [score[2] for score in scores] if len(scores[0]) > 2 else [float("nan")]
+    return RealRow(trial, detections, method, views, float(np.mean(pa)), float(np.mean([score[1] for score in scores])),
+                   frames, (float(np.min(pa)), float(np.max(pa))), len(scores), float(np.mean(f1)))
 
 
 def limb_scores(pred_cam: np.ndarray, reference: np.ndarray, calibration: Calibration,
@@ -372,20 +385,20 @@ def evaluate_trial(
                         refined.append(_scores(pred, None, ref, calibration, views) + (_contact_f1(result.contacts, truth),))
                 for method, scores in (("FLEX", raw), ("FLEX + refinement", refined)):
                     if scores:
-                        pa = [score[0] for score in scores]
-                        rows.append(RealRow(trial.name, detections, method, k, float(np.mean(pa)),
-                                            float(np.mean([score[1] for score in scores])), frames,
-                                            (float(np.min(pa)), float(np.max(pa))), len(scores),
-                                            float(np.mean([score[2] for score in scores]))))
-        world = triangulate_calibrated(joints, calibration)
+                        rows.append(_subsets_row(trial.name, detections, method, k, scores, frames))
+        for k in sorted({k for k in view_counts if 2 <= k <= len(joints)}):
+            dlt, ik = [], []
+            for subset in itertools.combinations(range(len(joints)), k):
+                views = list(subset)
+                world = triangulate_calibrated(joints[views], calibration, views)
+                dlt.append(_scores(None, world[:, LIMB_INPUT], ref, calibration, views))
+                # What an answer in flex2anim's form (one symmetric skeleton, constant bone lengths)
+                # costs against the reference, a free triangulation: the canonical skeleton fitted to those points.
+                fitted = fit_skeleton(world[:, : len(metrics.EVAL_POINTS)]).points[:, list(metrics.EVAL_POINTS)]
+                ik.append(_scores(None, fitted[:, LIMB_INPUT], ref, calibration, views))
+            rows.append(_subsets_row(trial.name, detections, "DLT, real calibration", k, dlt, frames))
+            rows.append(_subsets_row(trial.name, detections, "DLT + IK, real calibration", k, ik, frames))
         every = list(range(len(joints)))
-        rows.append(RealRow(trial.name, detections, "DLT, real calibration", len(joints),
-                            *_scores(None, world[:, LIMB_INPUT], ref, calibration, every), frames))
-        # What an answer in flex2anim's form (one symmetric skeleton, constant bone lengths) costs
-        # against the reference, a free triangulation: the canonical skeleton fitted to those points.
-        fitted = fit_skeleton(world[:, : len(metrics.EVAL_POINTS)]).points[:, list(metrics.EVAL_POINTS)][:, LIMB_INPUT]
-        rows.append(RealRow(trial.name, detections, "DLT + IK, real calibration", len(joints),
-                            *_scores(None, fitted, ref, calibration, every), frames))
         # The same skeleton fitted to the reference itself: one answer of that form (the best is closer).
         targets = np.full((frames, len(metrics.EVAL_POINTS), 3), np.nan)
         targets[:, LIMB_INPUT] = ref
