@@ -1,7 +1,9 @@
 """Where the refinement's own optimum lies: the refinement of `flex2anim eval` (4 static views,
 held-out mocap clips, the benchmark's seeded samples) started as usual, then given the true
 cameras as one more start (:func:`flex2anim.refine.refine`'s ``cameras``), then with the true
-focal lengths held fixed as well.
+focal lengths held fixed as well; and, started as usual, on the same samples with every
+camera's principal point moved to the image centre (the refinement assumes it there; the virtual
+cameras have it off by about 1 % of the long side, as real ones do): what that assumption costs.
 
 If a row started at the truth ends as far from it as the usual start, the error comes from the
 objective (the 2D noise, the priors), not from the initialisation: what is left for better starts
@@ -27,7 +29,19 @@ from flex2anim.model import load_model
 from flex2anim.normalize import DEFAULT_FOCAL
 from flex2anim.refine import RefineOptions, refine
 
-STARTS = ("usual starts", "+ the true cameras", "+ the true cameras and focal lengths, fixed")
+STARTS = ("usual starts", "+ the true cameras", "+ the true cameras and focal lengths, fixed",
+          "usual starts, principal points at the image centre")
+
+
+def centred(sample: suite.Sample) -> suite.Sample:
+    """The sample seen by cameras with their principal points at the image centre: every detected
+    keypoint shifted by (centre - principal point), pixels (an exact change of the projection)."""
+    joints = np.asarray(sample["keypoints_px"], dtype=np.float64).copy()
+    size = np.asarray(sample["image_size"], dtype=np.float64)
+    shift = size / 2.0 - np.asarray(sample["principal_px"], dtype=np.float64)  # (K, 2)
+    seen = joints[..., 2] > 0
+    joints[..., :2] = np.where(seen[..., None], joints[..., :2] + shift[:, None, None], 0.0)
+    return {**sample, "keypoints_px": joints, "principal_px": size / 2.0}
 
 
 def true_cameras(sample: suite.Sample, reference: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -73,9 +87,10 @@ def main() -> None:
     for noise in (False, True):
         samples = setting_samples(clips, args.views, noise, False, config)
         for start in STARTS:
-            runs = [run(model, s, start) for s in samples]
-            values = suite.score([r[0] for r in runs], samples)
-            kept = "–" if start == STARTS[0] else f"{sum(r[1] for r in runs)} / {len(runs)}"
+            seen = [centred(s) for s in samples] if start == STARTS[3] else samples
+            runs = [run(model, s, start) for s in seen]
+            values = suite.score([r[0] for r in runs], seen)
+            kept = "–" if start in (STARTS[0], STARTS[3]) else f"{sum(r[1] for r in runs)} / {len(runs)}"
             print(f"| {'noisy' if noise else 'exact'} | {start} | {values['mpjpe']:.1f} | {values['pa_mpjpe']:.1f} | "
                   f"{values['cam_rot']:.2f} | {values['focal']:.1f} | {kept} |")
 
