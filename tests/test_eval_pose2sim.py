@@ -100,3 +100,23 @@ def test_dlt_with_the_real_calibration_matches_the_reference_and_flex_runs(demo,
     assert all(np.isfinite(r.pa_mpjpe) and np.isfinite(r.mpjpe) and 0.0 <= r.contact_f1 <= 1.0 for r in flex)
     assert all(np.isnan(r.contact_f1) for r in dlt)
     assert "Contact F1" in pose2sim.real_rows_markdown(rows)
+
+
+def test_triangulate_calibrated_uses_the_cameras_of_the_subset_given():
+    """Three cameras looking at the origin from 3 m; points seen by cameras 0 and 2 come back from
+    those two only, and keypoints for another number of cameras are refused."""
+    angles = np.radians([0.0, 90.0, 180.0])
+    centres = np.stack([3.0 * np.sin(angles), np.zeros(3), -3.0 * np.cos(angles)], axis=1)
+    forward = -centres / np.linalg.norm(centres, axis=1, keepdims=True)
+    down = np.array([0.0, 1.0, 0.0])
+    rotations = np.stack([np.stack([np.cross(down, f), down, f], axis=1) for f in forward])  # columns x, y, z
+    matrices = np.broadcast_to(np.array([[1000.0, 0.0, 500.0], [0.0, 1000.0, 500.0], [0.0, 0.0, 1.0]]), (3, 3, 3))
+    calibration = pose2sim.Calibration.from_poses(["a", "b", "c"], matrices, rotations, centres)
+    points = np.random.default_rng(0).uniform(-0.5, 0.5, (4, 19, 3))  # (T, N, 3)
+    camera = calibration.to_camera(points)  # (K, T, N, 3)
+    pixels = np.einsum("kij,ktnj->ktni", calibration.matrices, camera)
+    keypoints = np.concatenate([pixels[..., :2] / pixels[..., 2:], np.ones(pixels.shape[:-1] + (1,))], axis=-1)
+    found = pose2sim.triangulate_calibrated(keypoints[[0, 2]], calibration, [0, 2])
+    assert np.abs(found - points).max() < 1e-6
+    with pytest.raises(ValueError, match="2 views of keypoints for 3 cameras"):
+        pose2sim.triangulate_calibrated(keypoints[[0, 2]], calibration)
