@@ -23,7 +23,9 @@ import numpy as np
 import torch
 
 from flex2anim.evaluation import metrics, suite
-from flex2anim.evaluation.mocap_eval import EvalConfig, load_clips, select_clip_files, setting_samples
+from flex2anim.evaluation.mocap_eval import (
+    EvalConfig, load_clips, select_clip_files, setting_samples, with_centred_principal_points,
+)
 from flex2anim.inference import image_unit_keypoints, network_answer
 from flex2anim.model import load_model
 from flex2anim.normalize import DEFAULT_FOCAL
@@ -31,17 +33,6 @@ from flex2anim.refine import RefineOptions, refine
 
 STARTS = ("usual starts", "+ the true cameras", "+ the true cameras and focal lengths, fixed",
           "usual starts, principal points at the image centre")
-
-
-def centred(sample: suite.Sample) -> suite.Sample:
-    """The sample seen by cameras with their principal points at the image centre: every detected
-    keypoint shifted by (centre - principal point), pixels (an exact change of the projection)."""
-    joints = np.asarray(sample["keypoints_px"], dtype=np.float64).copy()
-    size = np.asarray(sample["image_size"], dtype=np.float64)
-    shift = size / 2.0 - np.asarray(sample["principal_px"], dtype=np.float64)  # (K, 2)
-    seen = joints[..., 2] > 0
-    joints[..., :2] = np.where(seen[..., None], joints[..., :2] + shift[:, None, None], 0.0)
-    return {**sample, "keypoints_px": joints, "principal_px": size / 2.0}
 
 
 def true_cameras(sample: suite.Sample, reference: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -87,7 +78,7 @@ def main() -> None:
     for noise in (False, True):
         samples = setting_samples(clips, args.views, noise, False, config)
         for start in STARTS:
-            seen = [centred(s) for s in samples] if start == STARTS[3] else samples
+            seen = [with_centred_principal_points(s) for s in samples] if start == STARTS[3] else samples
             runs = [run(model, s, start) for s in seen]
             values = suite.score([r[0] for r in runs], seen)
             kept = "–" if start in (STARTS[0], STARTS[3]) else f"{sum(r[1] for r in runs)} / {len(runs)}"

@@ -5,7 +5,11 @@ samples, scored as `flex2anim eval` scores it, for tuning :class:`flex2anim.refi
 Without ``--set`` it reproduces the page's row (the last digit can differ with the number of torch
 threads: ``--threads 1`` gives 42.57 mm where the page's noisy static 4-view row has 42.6); ``--per-sample`` adds
 one line per sample (the clip, MPJPE, PA-MPJPE, N-MPJPE, acceleration, contact F1, camera rotation
-and focal errors).
+and focal errors). ``--no-zoom`` and ``--centred-principal-points`` change the samples instead (exactly,
+through their 2D): cameras that keep their first frame's focal length, and principal points at the
+image centre, what the refinement assumes (``flex2anim.evaluation.mocap_eval.without_zoom``,
+``with_centred_principal_points``): what the refinement would gain if it modelled zoom or the
+principal point perfectly.
 
     python benchmarks/refine_options.py --data ../shared/data/mocap/bandai --data ../shared/data/mocap/reactidle \\
         --clips 8 --views 4 --noisy --moving --set point_acceleration_sigma=4
@@ -21,7 +25,9 @@ import numpy as np
 import torch
 
 from flex2anim.evaluation import suite
-from flex2anim.evaluation.mocap_eval import EvalConfig, load_clips, select_clip_files, setting_samples
+from flex2anim.evaluation.mocap_eval import (
+    EvalConfig, load_clips, select_clip_files, setting_samples, with_centred_principal_points, without_zoom,
+)
 from flex2anim.model import load_model
 from flex2anim.refine import RefineOptions
 
@@ -53,6 +59,8 @@ def main() -> None:
                         help="a RefineOptions field to change (repeatable)")
     parser.add_argument("--per-sample", action="store_true")
     parser.add_argument("--threads", type=int, help="torch threads (default: torch's; 1 to run several at once)")
+    parser.add_argument("--no-zoom", action="store_true", help="samples whose cameras keep their first focal length")
+    parser.add_argument("--centred-principal-points", action="store_true", help="samples with principal points at the image centre")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -60,10 +68,16 @@ def main() -> None:
     files = select_clip_files(args.data, args.clips, args.seed)
     samples = setting_samples(load_clips(files), args.views, args.noisy, args.moving,
                               EvalConfig(views=(args.views,), seed=args.seed))
+    if args.no_zoom:
+        samples = [without_zoom(sample) for sample in samples]
+    if args.centred_principal_points:
+        samples = [with_centred_principal_points(sample) for sample in samples]
     method = suite.flex_refined_method(load_model(), options=options)
     start = time.perf_counter()
     outputs = [method(sample, np.random.default_rng([args.seed, i])) for i, sample in enumerate(samples)]
     setting = f"{args.views} views, {'noisy' if args.noisy else 'exact'} 2D, {'moving' if args.moving else 'static'} cameras"
+    changed = [flag for flag, on in (("no zoom", args.no_zoom), ("principal points centred", args.centred_principal_points)) if on]
+    setting += "".join(f", {flag}" for flag in changed)
     print(f"{setting}, {' '.join(args.settings) or 'default options'} ({time.perf_counter() - start:.0f} s):")
     values = suite.score(outputs, samples)
     print("  all: " + ", ".join(f"{key} {values[key]:.2f}" for key in COLUMNS))

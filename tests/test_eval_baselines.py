@@ -119,3 +119,33 @@ def test_essential_matrix_cameras_follow_moving_cameras_window_by_window():
     assert cams.cam_from_ref.shape == (3, 32, 3, 3)
     truth = np.swapaxes(sample["camera_rotations"], -1, -2)
     assert metrics.relative_rotation_error(cams.cam_from_ref, truth) < 1.0  # cameras turn ~2 degrees per window
+
+
+def _pinhole_sample(focal: np.ndarray, principal: np.ndarray) -> tuple[dict, np.ndarray]:
+    """Keypoints of random camera-frame points 2-4 m ahead through ``(K, T)`` focal lengths and
+    ``(K, 2)`` principal points (pixels), one joint missing; and the points."""
+    rng = np.random.default_rng(0)
+    points = np.concatenate([rng.uniform(-0.5, 0.5, focal.shape + (19, 2)), rng.uniform(2.0, 4.0, focal.shape + (19, 1))], -1)
+    pixels = focal[..., None, None] * points[..., :2] / points[..., 2:] + principal[:, None, None]
+    keypoints = np.concatenate([pixels, np.ones(pixels.shape[:-1] + (1,))], axis=-1)
+    keypoints[:, :, 3] = 0.0  # missing
+    size = np.tile([1920.0, 1080.0], (len(focal), 1))
+    return {"keypoints_px": keypoints, "focal_px": focal, "principal_px": principal, "image_size": size,
+            "inputs": np.zeros(1)}, points
+
+
+def test_sample_variants_change_the_cameras_exactly_through_the_2d():
+    from flex2anim.evaluation.mocap_eval import with_centred_principal_points, without_zoom
+
+    focal = np.array([np.linspace(1000.0, 1500.0, 5), np.full(5, 800.0)])  # view 0 zooms
+    principal = np.array([[980.0, 520.0], [950.0, 560.0]])
+    sample, points = _pinhole_sample(focal, principal)
+    unzoomed = without_zoom(sample)
+    expected = focal[:, :1, None, None] * points[..., :2] / points[..., 2:] + principal[:, None, None]
+    seen = unzoomed["keypoints_px"][..., 2] > 0
+    assert np.allclose(unzoomed["keypoints_px"][..., :2][seen], expected[seen])
+    assert np.all(unzoomed["focal_px"] == focal[:, :1]) and "inputs" not in unzoomed
+    centred = with_centred_principal_points(sample)
+    expected = focal[..., None, None] * points[..., :2] / points[..., 2:] + np.array([960.0, 540.0])
+    assert np.allclose(centred["keypoints_px"][..., :2][seen], expected[seen])
+    assert np.all(centred["keypoints_px"][:, :, 3, :2] == 0.0) and "inputs" not in centred
