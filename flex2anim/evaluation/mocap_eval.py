@@ -87,31 +87,34 @@ def setting_samples(clips: Sequence, views: int, noise: bool, moving: bool, conf
     ]
 
 
+def _with_pixels(sample: Sample, pixels: np.ndarray, **changed: np.ndarray) -> Sample:
+    """The sample with its detected keypoints moved to ``(K, T, N, 2)`` ``pixels`` (missing ones
+    stay at 0) and the ``changed`` camera keys; the network inputs are left out (they no longer match)."""
+    joints = np.asarray(sample["keypoints_px"], dtype=np.float64).copy()
+    seen = joints[..., 2] > 0
+    joints[..., :2] = np.where(seen[..., None], pixels, 0.0)
+    out = {key: value for key, value in sample.items() if key != "inputs"}
+    return {**out, "keypoints_px": joints, **changed}
+
+
 def with_centred_principal_points(sample: Sample) -> Sample:
     """The sample as cameras with their principal points at the image centre would see it: every
-    detected keypoint shifted by (centre - principal point), pixels (an exact change of the
-    projection). The network inputs are left out (they no longer match)."""
-    joints = np.asarray(sample["keypoints_px"], dtype=np.float64).copy()
+    detected keypoint shifted by (centre - principal point), pixels (an exact change of the projection)."""
     size = np.asarray(sample["image_size"], dtype=np.float64)
     shift = size / 2.0 - np.asarray(sample["principal_px"], dtype=np.float64)  # (K, 2)
-    seen = joints[..., 2] > 0
-    joints[..., :2] = np.where(seen[..., None], joints[..., :2] + shift[:, None, None], 0.0)
-    out = {key: value for key, value in sample.items() if key != "inputs"}
-    return {**out, "keypoints_px": joints, "principal_px": size / 2.0}
+    pixels = np.asarray(sample["keypoints_px"], dtype=np.float64)[..., :2] + shift[:, None, None]
+    return _with_pixels(sample, pixels, principal_px=size / 2.0)
 
 
 def without_zoom(sample: Sample) -> Sample:
     """The sample as cameras that keep their first frame's focal length would see it: every detected
     keypoint scaled about the principal point by ``f_0 / f_t`` (an exact change of the projection:
-    the camera poses are unchanged). The network inputs are left out (they no longer match)."""
-    joints = np.asarray(sample["keypoints_px"], dtype=np.float64).copy()
+    the camera poses are unchanged)."""
     focal = np.asarray(sample["focal_px"], dtype=np.float64)  # (K, T)
     principal = np.asarray(sample["principal_px"], dtype=np.float64)[:, None, None]  # (K, 1, 1, 2)
     ratio = (focal[:, :1] / focal)[..., None, None]
-    seen = joints[..., 2] > 0
-    joints[..., :2] = np.where(seen[..., None], principal + (joints[..., :2] - principal) * ratio, 0.0)
-    out = {key: value for key, value in sample.items() if key != "inputs"}
-    return {**out, "keypoints_px": joints, "focal_px": np.broadcast_to(focal[:, :1], focal.shape).copy()}
+    pixels = principal + (np.asarray(sample["keypoints_px"], dtype=np.float64)[..., :2] - principal) * ratio
+    return _with_pixels(sample, pixels, focal_px=np.broadcast_to(focal[:, :1], focal.shape).copy())
 
 
 def run_mocap_evaluation(
