@@ -727,13 +727,16 @@ _AGREEMENT_WINDOW = 9
 def _agreed_points(solved: BundleProblem, options: RefineOptions) -> torch.Tensor:
     """The bundle's ``(T, N, 3)`` joints, each replaced by its consensus triangulation
     (:func:`flex2anim.triangulation.consensus_triangulation` through the solved cameras) where more
-    views agree on another position, or as many on one nearer to the joint's track (its running
-    median over :data:`_AGREEMENT_WINDOW` frames).
+    views agree on another position, or as many (two at least) on one nearer to the joint's track
+    (its running median over :data:`_AGREEMENT_WINDOW` frames).
 
     A robust fit keeps the views it started nearest to: a detection far off in one view, whose ray
     happens to pass near another view's, can win over the right pair of views (a wrist 0.4 m off
-    for a few frames, fitting two views while the third is rejected)."""
-    points = tensor_to_numpy(solved.points)
+    for a few frames, fitting two views while the third is rejected), or leave the joint fitting
+    one view alone, held by its bones, where the two others agree elsewhere; the smoother then slides
+    such a joint along that view's ray towards its neighbours, and the body fit follows it (a wrist
+    0.34 m off for one frame in a benchmark sample)."""
+    points = tensor_to_numpy(solved.points).copy()
     track = median_filter(points, size=(_AGREEMENT_WINDOW, 1, 1), mode="nearest")
     projections = _projections(solved.cam_rot, solved.cam_pos, solved.focal)
     uv, weight = tensor_to_numpy(solved.uv), tensor_to_numpy(solved.weight)
@@ -751,9 +754,9 @@ def _agreed_points(solved: BundleProblem, options: RefineOptions) -> torch.Tenso
     nearer = (np.linalg.norm(agreed - track[frame, joint], axis=-1) + _AGREEMENT_MARGIN
               < np.linalg.norm(there - track[frame, joint], axis=-1))
     # More views agreeing (three at least: a pair's triangulation can be ill-conditioned where the
-    # bundle's joint is held by its bones), or as many and nearer to the track.
+    # bundle's joint is held by its bones), or as many or more, two at least, and nearer to the track.
     switch = (np.isfinite(agreed).all(-1) & (inliers != fitted).any(0) & (np.linalg.norm(agreed - there, axis=-1) > _AGREEMENT_JUMP)
-              & (((count >= 3) & (count > fitted_count)) | ((fitted_count >= 2) & (count >= fitted_count) & nearer)))
+              & (((count >= 3) & (count > fitted_count)) | ((count >= 2) & (count >= fitted_count) & nearer)))
     points[frame[switch], joint[switch]] = agreed[switch]
     return torch.as_tensor(points, dtype=solved.points.dtype, device=solved.points.device)
 

@@ -432,6 +432,38 @@ def test_a_joint_caught_by_an_outlier_view_returns_to_the_views_that_agree() -> 
     np.testing.assert_array_equal(kept, track)
 
 
+def test_a_joint_left_fitting_one_view_moves_to_the_two_that_agree_near_its_track() -> None:
+    """Three views of a moving joint; for three frames view 2 sees it 0.5 m off and the bundle's
+    joint sits where view 2 sees it, fitting that view alone, while views 0 and 1 agree on the
+    track: the consensus of those two moves it back (a pair agreeing, nearer the track), the other
+    frames stay, and the bundle's points are left as they were."""
+    from flex2anim.bundle import BundleProblem
+    from flex2anim.camera import look_at, project, world_to_camera
+    from flex2anim.refine import _agreed_points
+
+    frames, views = 20, 3
+    track = np.column_stack([np.linspace(-0.3, 0.3, frames), np.full(frames, 1.2), np.zeros(frames)])[:, None]  # (T, 1, 3)
+    centres = np.array([[4.0, 1.5, 0.0], [0.0, 1.6, 4.0], [-3.0, 1.4, 3.0]])
+    rotations = look_at(centres, np.broadcast_to([0.0, 1.2, 0.0], (views, 3)))
+    focal = np.ones(views)
+    seen = lambda points: project(world_to_camera(points[None], rotations[:, None], centres[:, None]), focal[:, None])  # noqa: E731
+    wrong = track.copy()
+    wrong[8:11] += [0.0, 0.5, 0.0]
+    uv = seen(track)
+    uv[2, 8:11] = seen(wrong)[2, 8:11]  # view 2's outlier; the others still see the track
+    t = lambda x: torch.as_tensor(np.ascontiguousarray(x), dtype=torch.float64)  # noqa: E731
+    solved = BundleProblem(
+        uv=t(uv), weight=t(np.ones((views, frames, 1))), points=t(wrong), prior_points=t(wrong),
+        cam_rot=t(np.broadcast_to(rotations[:, None], (views, frames, 3, 3))),
+        cam_pos=t(np.broadcast_to(centres[:, None], (views, frames, 3))), focal=t(focal),
+        lengths=t(np.zeros(0)), prior_lengths=t(np.zeros(0)), prior_focal=t(focal),
+        pairs=torch.zeros((0, 3), dtype=torch.long), moving=torch.zeros(views, dtype=torch.bool), rate=30.0,
+    )
+    agreed = _agreed_points(solved, RefineOptions()).numpy()
+    np.testing.assert_allclose(agreed, track, atol=1e-6)
+    np.testing.assert_array_equal(solved.points.numpy(), wrong)
+
+
 @pytest.mark.parametrize("frames", [1, 2, 8, 9, 24, 101])
 def test_coarse_corrections_interpolate_their_knots_linearly(frames: int) -> None:
     """The body fit's coarse basis: every frame a convex mix of at most two neighbouring knots, each
