@@ -720,7 +720,8 @@ _AGREEMENT_NOISES = 4.0
 _AGREEMENT_JUMP = 0.15
 #: ... and, where as many views agree on either, when the consensus is this much nearer its track.
 _AGREEMENT_MARGIN = 0.05
-#: Frames of the running median a joint's candidate positions are compared with.
+#: Frames of the running median a joint's candidate positions are compared with (mirrored at the
+#: clip's ends: repeating the end frame would make a wrong first or last frame its own track).
 _AGREEMENT_WINDOW = 9
 
 
@@ -737,7 +738,7 @@ def _agreed_points(solved: BundleProblem, options: RefineOptions) -> torch.Tenso
     such a joint along that view's ray towards its neighbours, and the body fit follows it (a wrist
     0.34 m off for one frame in a benchmark sample)."""
     points = tensor_to_numpy(solved.points).copy()
-    track = median_filter(points, size=(_AGREEMENT_WINDOW, 1, 1), mode="nearest")
+    track = median_filter(points, size=(_AGREEMENT_WINDOW, 1, 1), mode="mirror")
     projections = _projections(solved.cam_rot, solved.cam_pos, solved.focal)
     uv, weight = tensor_to_numpy(solved.uv), tensor_to_numpy(solved.weight)
     threshold = _AGREEMENT_NOISES * options.noise_px

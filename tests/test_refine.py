@@ -13,6 +13,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
+from flex2anim.bundle import BundleProblem
 from flex2anim.evaluation.synthetic import synthetic_sample
 from flex2anim.inference import RunOptions, image_unit_keypoints, reconstruct_joints
 from flex2anim.refine import (
@@ -398,67 +399,73 @@ def test_the_tie_to_the_calibrated_joints_is_loose_only_where_the_views_leave_a_
     np.testing.assert_allclose(tie.numpy(), expected.numpy(), rtol=1e-6, atol=1e-6 * strength)
 
 
+_AGREEMENT_CENTRES = np.array([[4.0, 1.5, 0.0], [0.0, 1.6, 4.0], [-3.0, 1.4, 3.0]])
+
+
+def _seen_from_three_views(points: np.ndarray) -> np.ndarray:
+    """``(3, T, N, 2)`` image-unit projections of ``(T, N, 3)`` points in three cameras around the origin."""
+    from flex2anim.camera import look_at, project, world_to_camera
+
+    rotations = look_at(_AGREEMENT_CENTRES, np.broadcast_to([0.0, 1.2, 0.0], (3, 3)))
+    return project(world_to_camera(points[None], rotations[:, None], _AGREEMENT_CENTRES[:, None]), np.ones((3, 1)))
+
+
+def _solved_three_views(uv: np.ndarray, points: np.ndarray) -> BundleProblem:
+    """A solved bundle adjustment: three known static cameras (those of :func:`_seen_from_three_views`),
+    the observations ``uv`` and the bundle's ``points``."""
+    from flex2anim.camera import look_at
+
+    views, frames = uv.shape[:2]
+    rotations = look_at(_AGREEMENT_CENTRES, np.broadcast_to([0.0, 1.2, 0.0], (views, 3)))
+    t = lambda x: torch.as_tensor(np.ascontiguousarray(x), dtype=torch.float64)  # noqa: E731
+    return BundleProblem(
+        uv=t(uv), weight=t(np.ones((views, frames, 1))), points=t(points), prior_points=t(points),
+        cam_rot=t(np.broadcast_to(rotations[:, None], (views, frames, 3, 3))),
+        cam_pos=t(np.broadcast_to(_AGREEMENT_CENTRES[:, None], (views, frames, 3))), focal=t(np.ones(views)),
+        lengths=t(np.zeros(0)), prior_lengths=t(np.zeros(0)), prior_focal=t(np.ones(views)),
+        pairs=torch.zeros((0, 3), dtype=torch.long), moving=torch.zeros(views, dtype=torch.bool), rate=30.0,
+    )
+
+
+#: A joint moving along x over 20 frames, ``(T, 1, 3)`` metres.
+_AGREEMENT_TRACK = np.column_stack([np.linspace(-0.3, 0.3, 20), np.full(20, 1.2), np.zeros(20)])[:, None]
+
+
 def test_a_joint_caught_by_an_outlier_view_returns_to_the_views_that_agree() -> None:
     """Three views of a moving joint; for three frames view 1 sees it where a wrong point on view
     2's ray projects, and the bundle's joint sits at that wrong point (views 1 and 2 fit it, view 3
     does not): the consensus moves it back, the other frames stay as they were."""
-    from flex2anim.bundle import BundleProblem
-    from flex2anim.camera import look_at, project, world_to_camera
     from flex2anim.refine import _agreed_points
 
-    frames, views = 20, 3
-    track = np.column_stack([np.linspace(-0.3, 0.3, frames), np.full(frames, 1.2), np.zeros(frames)])[:, None]  # (T, 1, 3)
-    centres = np.array([[4.0, 1.5, 0.0], [0.0, 1.6, 4.0], [-3.0, 1.4, 3.0]])
-    rotations = look_at(centres, np.broadcast_to([0.0, 1.2, 0.0], (views, 3)))
-    focal = np.ones(views)
-    seen = lambda points: project(world_to_camera(points[None], rotations[:, None], centres[:, None]), focal[:, None])  # noqa: E731
-    uv = seen(track)
+    track = _AGREEMENT_TRACK
+    uv = _seen_from_three_views(track)
     wrong = track.copy()
-    ray = track[8:11] - centres[2]
+    ray = track[8:11] - _AGREEMENT_CENTRES[2]
     wrong[8:11] = track[8:11] + 0.5 * ray / np.linalg.norm(ray, axis=-1, keepdims=True)
-    uv[1, 8:11] = seen(wrong)[1, 8:11]  # view 1's outlier lies on view 2's ray
-    t = lambda x: torch.as_tensor(np.ascontiguousarray(x), dtype=torch.float64)  # noqa: E731
-    solved = BundleProblem(
-        uv=t(uv), weight=t(np.ones((views, frames, 1))), points=t(wrong), prior_points=t(wrong),
-        cam_rot=t(np.broadcast_to(rotations[:, None], (views, frames, 3, 3))),
-        cam_pos=t(np.broadcast_to(centres[:, None], (views, frames, 3))), focal=t(focal),
-        lengths=t(np.zeros(0)), prior_lengths=t(np.zeros(0)), prior_focal=t(focal),
-        pairs=torch.zeros((0, 3), dtype=torch.long), moving=torch.zeros(views, dtype=torch.bool), rate=30.0,
-    )
+    uv[1, 8:11] = _seen_from_three_views(wrong)[1, 8:11]  # view 1's outlier lies on view 2's ray
+    solved = _solved_three_views(uv, wrong)
     agreed = _agreed_points(solved, RefineOptions()).numpy()
     np.testing.assert_allclose(agreed, track, atol=1e-6)
     # Where the bundle's joint is the one the views agree on, nothing moves.
-    kept = _agreed_points(replace(solved, points=t(track)), RefineOptions()).numpy()
+    kept = _agreed_points(replace(solved, points=torch.as_tensor(track)), RefineOptions()).numpy()
     np.testing.assert_array_equal(kept, track)
 
 
-def test_a_joint_left_fitting_one_view_moves_to_the_two_that_agree_near_its_track() -> None:
-    """Three views of a moving joint; for three frames view 2 sees it 0.5 m off and the bundle's
-    joint sits where view 2 sees it, fitting that view alone, while views 0 and 1 agree on the
-    track: the consensus of those two moves it back (a pair agreeing, nearer the track), the other
-    frames stay, and the bundle's points are left as they were."""
-    from flex2anim.bundle import BundleProblem
-    from flex2anim.camera import look_at, project, world_to_camera
+@pytest.mark.parametrize("frames", [slice(8, 11), slice(19, 20), slice(0, 1)], ids=["middle", "last", "first"])
+def test_a_joint_left_fitting_one_view_moves_to_the_two_that_agree_near_its_track(frames: slice) -> None:
+    """Three views of a moving joint; in some frames (a few in the middle, or the clip's last or
+    first one) view 2 sees it 0.5 m off and the bundle's joint sits where view 2 sees it, fitting
+    that view alone, while views 0 and 1 agree on the track: the consensus of those two moves it
+    back (a pair agreeing, nearer the track: at the clip's ends the track is its neighbours', not
+    the frame's own), the other frames stay, and the bundle's points are left as they were."""
     from flex2anim.refine import _agreed_points
 
-    frames, views = 20, 3
-    track = np.column_stack([np.linspace(-0.3, 0.3, frames), np.full(frames, 1.2), np.zeros(frames)])[:, None]  # (T, 1, 3)
-    centres = np.array([[4.0, 1.5, 0.0], [0.0, 1.6, 4.0], [-3.0, 1.4, 3.0]])
-    rotations = look_at(centres, np.broadcast_to([0.0, 1.2, 0.0], (views, 3)))
-    focal = np.ones(views)
-    seen = lambda points: project(world_to_camera(points[None], rotations[:, None], centres[:, None]), focal[:, None])  # noqa: E731
+    track = _AGREEMENT_TRACK
     wrong = track.copy()
-    wrong[8:11] += [0.0, 0.5, 0.0]
-    uv = seen(track)
-    uv[2, 8:11] = seen(wrong)[2, 8:11]  # view 2's outlier; the others still see the track
-    t = lambda x: torch.as_tensor(np.ascontiguousarray(x), dtype=torch.float64)  # noqa: E731
-    solved = BundleProblem(
-        uv=t(uv), weight=t(np.ones((views, frames, 1))), points=t(wrong), prior_points=t(wrong),
-        cam_rot=t(np.broadcast_to(rotations[:, None], (views, frames, 3, 3))),
-        cam_pos=t(np.broadcast_to(centres[:, None], (views, frames, 3))), focal=t(focal),
-        lengths=t(np.zeros(0)), prior_lengths=t(np.zeros(0)), prior_focal=t(focal),
-        pairs=torch.zeros((0, 3), dtype=torch.long), moving=torch.zeros(views, dtype=torch.bool), rate=30.0,
-    )
+    wrong[frames] += [0.0, 0.5, 0.0]
+    uv = _seen_from_three_views(track)
+    uv[2, frames] = _seen_from_three_views(wrong)[2, frames]  # view 2's outlier; the others still see the track
+    solved = _solved_three_views(uv, wrong)
     agreed = _agreed_points(solved, RefineOptions()).numpy()
     np.testing.assert_allclose(agreed, track, atol=1e-6)
     np.testing.assert_array_equal(solved.points.numpy(), wrong)
