@@ -5,7 +5,7 @@ samples, scored as `flex2anim eval` scores it, for tuning :class:`flex2anim.refi
 Without ``--set`` it reproduces the page's row (the last digit can differ with the number of torch
 threads: ``--threads 1`` gives 42.57 mm where the page's noisy static 4-view row has 42.6); ``--per-sample`` adds
 one line per sample (the clip, MPJPE, PA-MPJPE, N-MPJPE, acceleration, contact F1, camera rotation
-and focal errors). ``--no-zoom`` and ``--centred-principal-points`` change the samples instead (exactly,
+and focal errors, and its worst joint error in any frame). ``--no-zoom`` and ``--centred-principal-points`` change the samples instead (exactly,
 through their 2D): cameras that keep their first frame's focal length, and principal points at the
 image centre, what the refinement assumes (``flex2anim.evaluation.mocap_eval.without_zoom``,
 ``with_centred_principal_points``): what the refinement would gain if it modelled zoom or the
@@ -24,12 +24,13 @@ from dataclasses import fields
 import numpy as np
 import torch
 
-from flex2anim.evaluation import suite
+from flex2anim.evaluation import metrics, suite
 from flex2anim.evaluation.mocap_eval import (
     EvalConfig, load_clips, select_clip_files, setting_samples, with_centred_principal_points, without_zoom,
 )
 from flex2anim.model import load_model
 from flex2anim.refine import RefineOptions
+from flex2anim.skeleton import POINT_NAMES
 
 COLUMNS = ("mpjpe", "pa_mpjpe", "n_mpjpe", "accel", "contact_f1", "cam_rot", "focal")
 
@@ -84,7 +85,15 @@ def main() -> None:
     if args.per_sample:
         for file, output, sample in zip(files, outputs, samples):
             one = suite.score([output], [sample])
-            print(f"  {file.name}: " + ", ".join(f"{key} {one[key]:.2f}" for key in COLUMNS))
+            print(f"  {file.name}: " + ", ".join(f"{key} {one[key]:.2f}" for key in COLUMNS) + ", " + worst_joint(output, sample))
+
+
+def worst_joint(output: suite.MethodOutput, sample: suite.Sample) -> str:
+    """The largest root-relative joint error of one sample (view 0's camera frame, over frames and
+    the evaluated joints): a glitch of one joint in a few frames shows here, not in the means."""
+    error = np.linalg.norm(metrics.root_relative(output.points)[0] - metrics.root_relative(suite.gt_points(sample))[0], axis=-1)
+    frame, joint = np.unravel_index(int(np.argmax(error)), error.shape)
+    return f"worst {1000.0 * error[frame, joint]:.0f} mm ({POINT_NAMES[metrics.EVAL_POINTS[joint]]}, frame {frame})"
 
 
 if __name__ == "__main__":

@@ -735,8 +735,8 @@ def _agreed_points(solved: BundleProblem, options: RefineOptions) -> torch.Tenso
     happens to pass near another view's, can win over the right pair of views (a wrist 0.4 m off
     for a few frames, fitting two views while the third is rejected), or leave the joint fitting
     one view alone, held by its bones, where the two others agree elsewhere; the smoother then slides
-    such a joint along that view's ray towards its neighbours, and the body fit follows it (a wrist
-    0.34 m off for one frame in a benchmark sample)."""
+    such a joint along that view's ray towards its neighbours, and the body fit follows it (a hand
+    0.34 m off for one frame in a benchmark sample, ``benchmarks/refine_options.py --per-sample``)."""
     points = tensor_to_numpy(solved.points).copy()
     track = median_filter(points, size=(_AGREEMENT_WINDOW, 1, 1), mode="mirror")
     projections = _projections(solved.cam_rot, solved.cam_pos, solved.focal)

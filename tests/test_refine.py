@@ -14,6 +14,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from flex2anim.bundle import BundleProblem
+from flex2anim.camera import look_at, project, world_to_camera
 from flex2anim.evaluation.synthetic import synthetic_sample
 from flex2anim.inference import RunOptions, image_unit_keypoints, reconstruct_joints
 from flex2anim.refine import (
@@ -399,24 +400,21 @@ def test_the_tie_to_the_calibrated_joints_is_loose_only_where_the_views_leave_a_
     np.testing.assert_allclose(tie.numpy(), expected.numpy(), rtol=1e-6, atol=1e-6 * strength)
 
 
+#: Three cameras around the origin looking at (0, 1.2, 0): centres (3, 3), world-from-camera rotations (3, 3, 3).
 _AGREEMENT_CENTRES = np.array([[4.0, 1.5, 0.0], [0.0, 1.6, 4.0], [-3.0, 1.4, 3.0]])
+_AGREEMENT_ROTATIONS = look_at(_AGREEMENT_CENTRES, np.broadcast_to([0.0, 1.2, 0.0], (3, 3)))
 
 
 def _seen_from_three_views(points: np.ndarray) -> np.ndarray:
-    """``(3, T, N, 2)`` image-unit projections of ``(T, N, 3)`` points in three cameras around the origin."""
-    from flex2anim.camera import look_at, project, world_to_camera
-
-    rotations = look_at(_AGREEMENT_CENTRES, np.broadcast_to([0.0, 1.2, 0.0], (3, 3)))
-    return project(world_to_camera(points[None], rotations[:, None], _AGREEMENT_CENTRES[:, None]), np.ones((3, 1)))
+    """``(3, T, N, 2)`` image-unit projections (focal 1) of ``(T, N, 3)`` points in the three cameras."""
+    return project(world_to_camera(points[None], _AGREEMENT_ROTATIONS[:, None], _AGREEMENT_CENTRES[:, None]), np.ones((3, 1)))
 
 
 def _solved_three_views(uv: np.ndarray, points: np.ndarray) -> BundleProblem:
-    """A solved bundle adjustment: three known static cameras (those of :func:`_seen_from_three_views`),
-    the observations ``uv`` and the bundle's ``points``."""
-    from flex2anim.camera import look_at
-
+    """A solved bundle adjustment: the three known static cameras, the observations ``uv`` and the
+    bundle's ``points``."""
     views, frames = uv.shape[:2]
-    rotations = look_at(_AGREEMENT_CENTRES, np.broadcast_to([0.0, 1.2, 0.0], (views, 3)))
+    rotations = _AGREEMENT_ROTATIONS
     t = lambda x: torch.as_tensor(np.ascontiguousarray(x), dtype=torch.float64)  # noqa: E731
     return BundleProblem(
         uv=t(uv), weight=t(np.ones((views, frames, 1))), points=t(points), prior_points=t(points),
