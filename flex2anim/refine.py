@@ -791,13 +791,17 @@ def _triangulated(problem: _Problem) -> torch.Tensor:
 
 
 #: Joints whose rotation is swung so that the named input point below them lies where the
-#: calibration stage put it (parent-first).
+#: calibration stage put it (parent-first).  Not the feet: the toes are often seen by one view only
+#: (COCO-17 layouts have none), where the calibration stage leaves their depth along that view's ray
+#: open, and a foot swung at such a point put its toe 0.2-0.4 m off for a whole benchmark sample
+#: (``benchmarks/refine_options.py --per-sample``); the body fit turns the feet from the network's
+#: reading instead.
 _SWINGS: tuple[tuple[int, int], ...] = tuple(
     (JOINT_NAMES.index(joint), POINT_NAMES.index(target))
     for joint, target in (
         ("Spine", "Spine1"), ("Spine1", "Head"), ("Neck", "Head"), ("Head", "HeadTop"),
-        ("LeftUpLeg", "LeftLeg"), ("LeftLeg", "LeftFoot"), ("LeftFoot", "LeftToeEnd"),
-        ("RightUpLeg", "RightLeg"), ("RightLeg", "RightFoot"), ("RightFoot", "RightToeEnd"),
+        ("LeftUpLeg", "LeftLeg"), ("LeftLeg", "LeftFoot"),
+        ("RightUpLeg", "RightLeg"), ("RightLeg", "RightFoot"),
         ("LeftShoulder", "LeftArm"), ("LeftArm", "LeftForeArm"), ("LeftForeArm", "LeftHand"),
         ("RightShoulder", "RightArm"), ("RightArm", "RightForeArm"), ("RightForeArm", "RightHand"),
     )

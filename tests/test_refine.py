@@ -289,6 +289,25 @@ def test_the_pose_change_ignores_scale_and_facing_and_rejects_a_fit_far_from_the
     assert not strict.refined and any("its pose differs from the network's" in note for note in strict.notes)
 
 
+def test_toes_one_view_sees_do_not_turn_the_feet_away() -> None:
+    """Toes only view 0 sees (15 px noise; the others' layout has none): their depth along view 0's
+    rays is open, and the feet must not be swung at points placed there (toes 0.21-0.23 m off on
+    average when they were; the ankles are within 2 cm)."""
+    sample, truth, focal = _truth(8)
+    keypoints = sample["keypoints_px"].copy()
+    toes = [INPUT_JOINT_NAMES.index(n) for n in ("left_big_toe", "right_big_toe")]
+    for k in (1, 2):
+        keypoints[k][:, toes, 2] = 0.0
+    keypoints[0][:, toes, :2] += np.random.default_rng(8).normal(0, 15, (FRAMES, 2, 2))
+    size = sample["image_size"].astype(np.float64)
+    result = refine(_perturbed(truth, np.random.default_rng(1), 6.0), image_unit_keypoints(keypoints, size[:, 0], size[:, 1]),
+                    size.max(-1), 30.0, focal, 0, RefineOptions(rig="static", focal_fixed=True))
+    assert result.refined
+    toe_points = [POINT_NAMES.index(n) for n in ("LeftToeEnd", "RightToeEnd")]
+    error = np.linalg.norm(result.camera_points(relative=True)[0][:, toe_points] - sample["points_camera"][0][:, toe_points], axis=-1)
+    assert error.mean(0).max() < 0.1  # metres
+
+
 def test_a_moving_view_is_found_and_followed() -> None:
     """``auto``: of a rig whose view 2 circles the subject by 25 degrees while the others stand still,
     view 2 alone comes out moving, its camera followed frame by frame."""
