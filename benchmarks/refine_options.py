@@ -3,9 +3,10 @@ of one setting (views, exact or noisy 2D, static or moving cameras) on the bench
 samples, scored as `flex2anim eval` scores it, for tuning :class:`flex2anim.refine.RefineOptions`.
 
 Without ``--set`` it reproduces the page's row (the last digit can differ with the number of torch
-threads: ``--threads 1`` gives 42.57 mm where the page's noisy static 4-view row has 42.6); ``--per-sample`` adds
+threads: ``--threads 1`` gives 42.30 mm where the page's noisy static 4-view row has 42.4); ``--per-sample`` adds
 one line per sample (the clip, MPJPE, PA-MPJPE, N-MPJPE, acceleration, contact F1, camera rotation
-and focal errors, and its worst joint error in any frame). ``--no-zoom`` and ``--centred-principal-points`` change the samples instead (exactly,
+and focal errors, the toes' mean error (``toes``, mm: MPJPE has no toes), and its worst joint error in
+any frame); the ``all`` line has the toes' mean too. ``--no-zoom`` and ``--centred-principal-points`` change the samples instead (exactly,
 through their 2D): cameras that keep their first frame's focal length, and principal points at the
 image centre, what the refinement assumes (``flex2anim.evaluation.mocap_eval.without_zoom``,
 ``with_centred_principal_points``): what the refinement would gain if it modelled zoom or the
@@ -81,11 +82,23 @@ def main() -> None:
     setting += "".join(f", {flag}" for flag in changed)
     print(f"{setting}, {' '.join(args.settings) or 'default options'} ({time.perf_counter() - start:.0f} s):")
     values = suite.score(outputs, samples)
-    print("  all: " + ", ".join(f"{key} {values[key]:.2f}" for key in COLUMNS))
+    toes = [toe_error_mm(output, sample) for output, sample in zip(outputs, samples)]
+    print("  all: " + ", ".join(f"{key} {values[key]:.2f}" for key in COLUMNS) + f", toes {np.mean(toes):.1f}")
     if args.per_sample:
-        for file, output, sample in zip(files, outputs, samples):
+        for file, output, sample, toe in zip(files, outputs, samples, toes):
             one = suite.score([output], [sample])
-            print(f"  {file.name}: " + ", ".join(f"{key} {one[key]:.2f}" for key in COLUMNS) + ", " + worst_joint(output, sample))
+            print(f"  {file.name}: " + ", ".join(f"{key} {one[key]:.2f}" for key in COLUMNS) + f", toes {toe:.1f}, "
+                  + worst_joint(output, sample))
+
+
+#: The toe points' columns among the evaluated points (MPJPE leaves them out: H3.6M has no toes).
+TOES = [list(metrics.EVAL_POINTS).index(POINT_NAMES.index(name)) for name in ("LeftToeEnd", "RightToeEnd")]
+
+
+def toe_error_mm(output: suite.MethodOutput, sample: suite.Sample) -> float:
+    """Mean root-relative error of the two toe points over views and frames, millimetres."""
+    error = np.linalg.norm(metrics.root_relative(output.points) - metrics.root_relative(suite.gt_points(sample)), axis=-1)
+    return float(1000.0 * error[..., TOES].mean())
 
 
 def worst_joint(output: suite.MethodOutput, sample: suite.Sample) -> str:
