@@ -791,15 +791,15 @@ def _triangulated(problem: _Problem) -> torch.Tensor:
 
 
 #: Joints whose rotation is swung so that the named input point below them lies where the
-#: calibration stage put it (parent-first).  Not the feet: the toes are often seen by one view only
-#: (COCO-17 layouts have none), where the calibration stage leaves their depth along that view's ray
-#: open, and a foot swung at such a point put its toe 0.2-0.4 m off for a whole benchmark sample
-#: (``benchmarks/refine_options.py --per-sample``); the body fit turns the feet from the network's
-#: reading instead.
+#: calibration stage put it (parent-first).  Not the feet and the head: the toes and the head top are
+#: the points layouts most often lack (COCO-17 has neither; BODY_25, MediaPipe and COCO-WholeBody no
+#: head top), so one view may see them alone, which leaves their depth along its ray open, and a foot
+#: swung at such a point put its toe 0.2-0.4 m off for a whole benchmark sample
+#: (``benchmarks/refine_options.py --per-sample``); the body fit turns them from the network's reading.
 _SWINGS: tuple[tuple[int, int], ...] = tuple(
     (JOINT_NAMES.index(joint), POINT_NAMES.index(target))
     for joint, target in (
-        ("Spine", "Spine1"), ("Spine1", "Head"), ("Neck", "Head"), ("Head", "HeadTop"),
+        ("Spine", "Spine1"), ("Spine1", "Head"), ("Neck", "Head"),
         ("LeftUpLeg", "LeftLeg"), ("LeftLeg", "LeftFoot"),
         ("RightUpLeg", "RightLeg"), ("RightLeg", "RightFoot"),
         ("LeftShoulder", "LeftArm"), ("LeftArm", "LeftForeArm"), ("LeftForeArm", "LeftHand"),
