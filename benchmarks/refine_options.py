@@ -95,16 +95,20 @@ def main() -> None:
 TOES = [list(metrics.EVAL_POINTS).index(POINT_NAMES.index(name)) for name in ("LeftToeEnd", "RightToeEnd")]
 
 
+def point_errors(output: suite.MethodOutput, sample: suite.Sample) -> np.ndarray:
+    """``(K, T, P)`` root-relative error of every evaluated point in every view's camera frame, metres."""
+    return np.linalg.norm(metrics.root_relative(output.points) - metrics.root_relative(suite.gt_points(sample)), axis=-1)
+
+
 def toe_error_mm(output: suite.MethodOutput, sample: suite.Sample) -> float:
     """Mean root-relative error of the two toe points over views and frames, millimetres."""
-    error = np.linalg.norm(metrics.root_relative(output.points) - metrics.root_relative(suite.gt_points(sample)), axis=-1)
-    return float(1000.0 * error[..., TOES].mean())
+    return float(1000.0 * point_errors(output, sample)[..., TOES].mean())
 
 
 def worst_joint(output: suite.MethodOutput, sample: suite.Sample) -> str:
     """The largest root-relative joint error of one sample (view 0's camera frame, over frames and
     the evaluated joints): a glitch of one joint in a few frames shows here, not in the means."""
-    error = np.linalg.norm(metrics.root_relative(output.points)[0] - metrics.root_relative(suite.gt_points(sample))[0], axis=-1)
+    error = point_errors(output, sample)[0]
     frame, joint = np.unravel_index(int(np.argmax(error)), error.shape)
     return f"worst {1000.0 * error[frame, joint]:.0f} mm ({POINT_NAMES[metrics.EVAL_POINTS[joint]]}, frame {frame})"
 
