@@ -10,7 +10,8 @@ shared by all frames (each a pair of points one bone apart).  The objective, a s
   small over the solve (graduated non-convexity);
 * the rigid bones: each pair's distance near its bone's length in every frame;
 * priors: the points near a given body (weak: it fixes the gauge), the bone lengths' log ratios to
-  their start (the lengths' geometric mean is fixed: absolute scale is not observable), the focal
+  their start (their mean weighted by the pairs' lengths, :func:`size_weights`, is fixed: absolute
+  scale is not observable, and a short bone cannot shrink to let the long ones grow), the focal
   lengths' log ratios to their start, and for a moving view small accelerations of its rotation
   (the change of ``log(R_t^T R_{t+1})`` from frame to frame: a steady pan costs nothing) and centre.  (A
   zooming camera is fitted as one moving closer: the root-relative body it sees is the same.)
@@ -43,7 +44,7 @@ from flex2anim.rotations import cross_matrix, rotvec_to_inverse_right_jacobian, 
 CAMERA_PARAMETERS = 7
 #: A robust stage ends early once a step lowers its cost by less than this share (converged).
 STAGE_TOLERANCE = 3e-4
-#: Stiffness of the constraint keeping the bone lengths' geometric mean.
+#: Stiffness of the constraint keeping the body's size (:func:`size_weights`).
 _MEAN_RIDGE = 1e6
 
 
@@ -162,6 +163,21 @@ def _log_ratio(value: torch.Tensor, prior: torch.Tensor) -> torch.Tensor:
     return torch.log(value / prior)
 
 
+def size_weights(lengths: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
+    """``(B,)`` weights, summing to 1, of ``B`` bones' log length ratios in the body's size: each
+    bone's ``(B,)`` length (metres) times the ``(B,)`` number of times it occurs in the body. Holding
+    their weighted mean at 0 keeps the body's total length (to first order); an unweighted mean lets
+    a short bone halve while the long ones grow (seen: hips and head top at 0.5-0.64 of their start,
+    legs and arms at 1.24-1.44, the body 25 % too large, on a clip with exact 2D)."""
+    weights = counts.to(lengths.dtype) * lengths
+    return weights / weights.sum()
+
+
+def _pair_size_weights(problem: BundleProblem) -> torch.Tensor:
+    """:func:`size_weights` of the rigid bones at their prior lengths, each as often as a pair spans it."""
+    return size_weights(problem.prior_lengths, torch.bincount(problem.pairs[:, 2], minlength=problem.lengths.shape[0]))
+
+
 def geman_mcclure(squared: torch.Tensor, scale: float) -> torch.Tensor:
     """Robust ``rho(e) = e^2 s^2 / (e^2 + s^2)`` of squared residuals ``e^2`` (``~e^2`` for small ``e``)."""
     s2 = scale * scale
@@ -191,7 +207,7 @@ def cost(problem: BundleProblem, settings: BundleSettings, robust: float) -> tor
     total = total + (((distance - length) / settings.rigid_sigma) ** 2).sum()
     total = total + (((problem.points - problem.prior_points) / settings.point_sigma) ** 2).sum()
     bones = _log_ratio(problem.lengths, problem.prior_lengths)
-    total = total + (((bones - bones.mean()) / settings.bone_sigma) ** 2).sum()
+    total = total + (((bones - (_pair_size_weights(problem) * bones).sum()) / settings.bone_sigma) ** 2).sum()
     total = total + ((_log_ratio(problem.focal, problem.prior_focal) / settings.focal_sigma) ** 2).sum()
     return total + _camera_smoothness(problem, settings)
 
@@ -303,12 +319,13 @@ def _prior_terms(problem: BundleProblem, settings: BundleSettings, layout: np.nd
         values.append(hessian.data)
         np.add.at(gradient, index, jacobian.T @ residual)
 
-    # Bone lengths: the log ratios' spread around their mean, and a stiff ridge on their mean.
+    # Bone lengths: the log ratios' spread around their size-weighted mean, and a stiff ridge on that mean.
     bone_index = layout[0, views * CAMERA_PARAMETERS:]
     log_bones = tensor_to_numpy(_log_ratio(problem.lengths, problem.prior_lengths))
-    centred = np.eye(bones) - 1.0 / bones
+    weights = tensor_to_numpy(_pair_size_weights(problem))[None]
+    centred = np.eye(bones) - weights
     add(sparse.csr_matrix(centred / settings.bone_sigma), centred @ log_bones / settings.bone_sigma, bone_index)
-    ridge = np.sqrt(_MEAN_RIDGE) * np.ones((1, bones))
+    ridge = np.sqrt(_MEAN_RIDGE) * bones * weights
     add(sparse.csr_matrix(ridge), ridge @ log_bones, bone_index)
     # Focal lengths.
     focal_index = layout[0, CAMERA_PARAMETERS - 1: views * CAMERA_PARAMETERS: CAMERA_PARAMETERS]
@@ -537,7 +554,7 @@ def _step(problem: BundleProblem, settings: BundleSettings, system: _System, dam
         cam_rot=problem.cam_rot @ rotvec_to_matrix(cams[..., :3]),
         cam_pos=problem.cam_pos + cams[..., 3:6],
         focal=problem.focal * torch.exp(cams[:, 0, 6]),
-        lengths=problem.lengths * torch.exp(bone_step - bone_step.mean()),
+        lengths=problem.lengths * torch.exp(bone_step - (_pair_size_weights(problem) * bone_step).sum()),
     )
 
 

@@ -6,10 +6,11 @@ lengths) and, per view, the root as that camera sees it.  From these, this modul
 bundle adjustment in which the person is the calibration object:
 
 * **Parameters**: the shared local joint rotations of every frame; the symmetric bone lengths (one
-  set per clip, their geometric mean fixed: absolute scale is not observable without calibration, so
-  the network's body size is kept); the world root trajectory (rotation, position); per view a camera
-  (world-from-camera rotation and centre; one pose for a *static* view, one per frame for a *moving*
-  view) and a focal length in image units (fixed when given).  Rotations are parametrised as
+  set per clip; the calibration stage holds the measured bones' length-weighted mean: absolute
+  scale is not observable without calibration, so the network's body size is kept); the world root
+  trajectory (rotation, position); per view a camera (world-from-camera rotation and centre; one
+  pose for a *static* view, one per frame for a *moving* view) and a focal length in image units
+  (fixed when given).  Rotations are parametrised as
   axis-angle corrections ``R = R_0 exp([delta])`` of their initial values.
 * **Objective** (a MAP estimate; every term is a squared error divided by its expected spread,
   but for the joints' accelerations, which have a Cauchy penalty so that a real swing is not
@@ -381,7 +382,9 @@ def _state(params: _Parameters, problem: _Problem) -> dict[str, torch.Tensor]:
     global_rot = torch.cat([eye, problem.global0[:, 1:] @ rotvec_to_matrix(local_fix)], dim=1)
     parents = global_rot.index_select(1, torch.as_tensor(PARENTS[1:], device=global_rot.device))
     local = torch.cat([problem.local0[:, :1], parents.transpose(-1, -2) @ global_rot[:, 1:]], dim=1)
-    bones = problem.bones0 * torch.exp(params.bones - params.bones.mean())
+    # No gauge on the lengths: the calibrated cameras fix the scale (the calibration stage kept the
+    # body's size), and a bone the views do not see keeps its start through the prior.
+    bones = problem.bones0 * torch.exp(params.bones)
     root_rot = problem.root_rot0 @ rotvec_to_matrix(root_rot_fix)
     root_pos = problem.root_pos0 + root_pos_fix
     # The root-frame points straight from the root-frame rotations (what body_points(local, bones) gives).
@@ -421,8 +424,7 @@ def _objective(params: _Parameters, problem: _Problem, options: RefineOptions, r
     root_dev = ((root_cam - problem.net_root_cam) ** 2).sum((-1, -2)) / 2.0  # ~ angle^2
     prior = (problem.net_reliable * root_dev).sum() / options.root_rotation_sigma**2
     prior = prior + ((state["local"][:, 1:] - problem.local0[:, 1:]) ** 2).sum() / 2.0 / options.rotation_sigma**2
-    bones = params.bones - params.bones.mean()
-    prior = prior + (bones**2).sum() / options.bone_sigma**2
+    prior = prior + (params.bones**2).sum() / options.bone_sigma**2
     # Smoothness (accelerations in units per second^2).
     rate2 = problem.fps**2
     accel = state["world"].diff(n=2, dim=0) * rate2

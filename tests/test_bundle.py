@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from flex2anim.bundle import (
-    BundleProblem, BundleSettings, _normal_equations, adjust, cost, gradient, parameter_layout, smooth_points, view_information,
+    BundleProblem, BundleSettings, _normal_equations, adjust, cost, gradient, parameter_layout, size_weights, smooth_points,
+    view_information,
 )
 from flex2anim.camera import look_at, project, world_to_camera
 from flex2anim.rotations import rotvec_to_matrix
@@ -126,8 +127,10 @@ def test_exact_2d_recovers_cameras_and_focal_lengths() -> None:
     assert float(residual.norm(dim=-1).max()) < 2e-4  # ~0.4 px at 1920
     assert _relative_angles_deg(solved.cam_rot, truth_rot).max() < 0.1
     np.testing.assert_allclose(solved.focal.numpy(), truth_focal.numpy(), rtol=5e-3)
-    # The bone lengths' geometric mean is held (the scale is not observable); their ratios are found.
-    assert float(torch.log(solved.lengths / problem.prior_lengths).mean().abs()) < 1e-9
+    # The body's size (the bones' log ratios weighted by length and use) is held: the scale is not
+    # observable. Their ratios are found.
+    weights = size_weights(problem.prior_lengths, torch.bincount(problem.pairs[:, 2], minlength=len(problem.lengths)))
+    assert float((weights * torch.log(solved.lengths / problem.prior_lengths)).sum().abs()) < 1e-9
     ratio = solved.lengths / solved.lengths[0]
     truth = torch.stack([(truth_points[:, PAIRS[PAIRS[:, 2] == b, 0]] - truth_points[:, PAIRS[PAIRS[:, 2] == b, 1]]).norm(dim=-1).mean()
                          for b in range(4)])

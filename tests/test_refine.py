@@ -24,7 +24,7 @@ from flex2anim.refine import (
 from flex2anim.rotations import rotvec_to_matrix
 from flex2anim.cleanup import foot_speeds
 from flex2anim.floor import heights_above_floor
-from flex2anim.skeleton import INPUT_INDICES, INPUT_JOINT_NAMES, POINT_NAMES
+from flex2anim.skeleton import BONE_NAMES, INPUT_INDICES, INPUT_JOINT_NAMES, POINT_NAMES
 
 from _standin_flex import StandInFlex
 
@@ -620,3 +620,21 @@ def test_a_clip_longer_than_a_window_is_refined_window_by_window() -> None:
     assert parts.contacts.shape == (FRAMES, 2) and parts.camera_positions.shape == whole.camera_positions.shape
     true_points = np.asarray(sample["points_camera"])[:, :, list(INPUT_INDICES)] + sample["root_camera"][:, :, None]
     assert _scaled_error(_camera_points(parts), true_points) < 0.02
+
+
+def test_the_views_correct_the_bodys_proportions_without_trading_short_bones_for_long_ones() -> None:
+    """The network's long bones 10 % short and its short ones 30 % long (their geometric mean the
+    truth's): every bone the views see ends at one common ratio to the truth (the scale is the
+    network's). Holding the bones' plain geometric mean let the short bones pay for the long ones
+    (collar 0.78, collar root 1.55 here; on a benchmark clip hips and head top halved and the body
+    came out 25 % too large): the body's size is their length-weighted mean."""
+    sample, truth, focal = _truth(0)
+    size = sample["image_size"].astype(np.float64)
+    keypoints = image_unit_keypoints(sample["keypoints_px"], size[:, 0], size[:, 1])
+    factor = np.where(truth.bone_lengths > 0.2, 0.9, 1.3)
+    start = replace(truth, bone_lengths=truth.bone_lengths * factor / np.exp(np.log(factor).mean()))
+    result = refine(start, keypoints, size.max(-1), 30.0, focal, 0, RefineOptions(rig="static", focal_fixed=True, noise_px=0.002))
+    assert result.refined
+    seen = [b for b, name in enumerate(BONE_NAMES) if name != "hand"]  # the hand's end is no input joint
+    ratio = result.bone_lengths[seen] / truth.bone_lengths[seen]
+    assert np.ptp(ratio) < 0.08
