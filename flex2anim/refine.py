@@ -21,7 +21,7 @@ bundle adjustment in which the person is the calibration object:
   (static rigs only; the contacts are first checked against the calibration stage's joints: a foot
   they show moving loses its contact, so a network that reads a swinging foot as planted does not pin
   it, and one they show resting on the floor gains the contact the network missed:
-  :func:`contacts_given_measurements`).
+  :func:`flex2anim.contact_evidence.contacts_given_measurements`).
 * **Stages**: the cameras are calibrated first with the body relaxed to free joints held together by
   rigid bones (Levenberg-Marquardt, :mod:`flex2anim.bundle`; a moving view has a pose per frame), from
   two starts — the network's relative cameras, and the essential matrices of the 2D alone
@@ -57,6 +57,9 @@ from flex2anim.bundle import (
 )
 from flex2anim.camera import cameras_to_root_tracks, project, root_tracks_to_cameras, world_to_camera
 from flex2anim.cleanup import foot_speeds
+from flex2anim.contact_evidence import (
+    FOOT_SPEED_NOISE, RESTING_SPEED, contacts_given_measurements, speed_noise_gain,
+)
 from flex2anim.epipolar import estimate_cameras
 from flex2anim.errors import InputError
 from flex2anim.floor import heights_above_floor, spine_up
@@ -206,7 +209,7 @@ class Refinement:
         flagged: views that fitted much worse than the others (down-weighted).
         contacts: ``(T, 2)`` foot contact probabilities (left, right): the network's, checked against
             what the calibrated views show of the feet's speeds and heights above the floor
-            (:func:`contacts_given_measurements`; static rigs).
+            (:func:`flex2anim.contact_evidence.contacts_given_measurements`; static rigs).
         refined: ``False`` when the fit was rejected and the network's answer is returned.
         seconds: time taken.
         notes: one line per decision worth telling the user.
@@ -512,100 +515,12 @@ def _calibrated(problem: _Problem, options: RefineOptions, deadline: float | Non
     return replace(calibrated, contacts=_measured_contacts(calibrated, options))
 
 
-#: Least spread of a planted foot's measured speed, m/s (a planted foot's joints still roll and
-#: pivot; on the Pose2Sim demo the standing foot measures 0.0-0.3 m/s).
-FOOT_SPEED_NOISE = 0.1
-#: Speed spread of a foot in the air, m/s (a swing reaches 2-5 m/s).
-SWING_SPEED = 1.5
-#: Spread of a planted foot point's height about its resting level, metres.
-FLOOR_HEIGHT_NOISE = 0.03
-#: Height spread above its resting level of a foot point in the air, metres (a walking swing clears the
-#: floor by centimetres, a step up by some 15 cm).
-AIR_HEIGHT = 0.1
-#: Share of the time a foot in the air is held still (a balance, a pose), not swinging.
-HELD_STILL = 0.2
-#: A foot point slower than this, m/s, is taken as resting when the floor is fitted.
-RESTING_SPEED = 0.3
 #: The input joints whose speeds tell whether each foot (left, right) is planted: the ankle (a heel
 #: on the floor) and the big toe (the ball of the foot); either one still is enough.
 FOOT_INPUTS: tuple[tuple[int, int], tuple[int, int]] = (
     (INPUT_JOINT_NAMES.index("left_ankle"), INPUT_JOINT_NAMES.index("left_big_toe")),
     (INPUT_JOINT_NAMES.index("right_ankle"), INPUT_JOINT_NAMES.index("right_big_toe")),
 )
-
-
-def contacts_given_measurements(probabilities: np.ndarray, speeds: np.ndarray, noise: np.ndarray | float,
-                                contact_sigma: float, heights: np.ndarray | None = None,
-                                height_noise: np.ndarray | float = 0.0, swing: float = SWING_SPEED,
-                                air: float = AIR_HEIGHT, held: float = HELD_STILL) -> np.ndarray:
-    """Contact probabilities after measuring the feet: the network's probability ``p`` as the prior,
-    the posterior ``p r / (p r + 1 - p)`` with ``r`` the likelihood ratio of a foot point's
-    measurements in contact and in the air, the largest over the foot's points (one point at rest
-    is enough).
-
-    In contact a point is still (3D velocity isotropic, spread ``s = sqrt(contact_sigma^2 +
-    noise^2)``) at its resting level (height spread ``h = sqrt(FLOOR_HEIGHT_NOISE^2 +
-    height_noise^2)``).  In the air it either swings (velocity spread ``swing``; its height tells it
-    from a contact no better than its speed does: a swing starts and ends at the floor) or is held
-    still (spread ``s``) off the floor (height spread ``a = sqrt(air^2 + height_noise^2)``), at a
-    cost of ``held`` (its share of the time in the air, its log scaled by ``1 - h^2 / a^2``: as far
-    as the height tells it from a contact); whichever of the two explains the point better counts.
-    So without a height (``heights`` not given, NaN, or no better than ``air``) speed only takes a
-    contact away (a foot still in the air cannot be told from a planted one; above about 0.5 m/s with
-    ``contact_sigma = noise = 0.1`` it is gone), and with one, a foot measured still at its resting
-    level gains the contact the network missed and one held still well above it loses it.
-
-    Args:
-        probabilities: ``(T, F)`` contact probabilities in ``[0, 1]``.
-        speeds: ``(T, F, P)`` measured speeds of each foot's ``P`` points, m/s; NaN where not
-            measured (a foot none of whose points is measured keeps its prior).
-        noise: measurement spread of those speeds, m/s (broadcast to ``speeds``; ``inf``: no evidence).
-        contact_sigma, swing: speed spreads of a planted foot and of one in the air, m/s.
-        heights: ``(T, F, P)`` heights above each point's resting level, metres (NaN: unknown;
-            :func:`flex2anim.floor.heights_above_floor`), or ``None``.
-        height_noise: their measurement spread, metres (broadcast).
-        air: height spread of a foot in the air, metres.
-        held: share of the time a foot in the air is held still, in ``(0, 1]``.
-    """
-    speeds = np.asarray(speeds, dtype=np.float64)
-    p = np.clip(np.asarray(probabilities, dtype=np.float64), 0.0, 1.0)
-    if speeds.ndim != 3 or speeds.shape[:2] != p.shape:
-        raise ValueError(f"speeds must be {p.shape + ('P',)}, got {speeds.shape}")
-    noise = np.broadcast_to(np.asarray(noise, dtype=np.float64), speeds.shape)
-    if not (contact_sigma > 0 and swing > 0 and air > 0 and 0 < held <= 1 and np.all(noise >= 0)):
-        raise ValueError(f"spreads must be positive and held in (0, 1], got contact {contact_sigma}, swing {swing}, "
-                         f"air {air}, held {held} and noise down to {noise.min()}")
-    planted = np.hypot(contact_sigma, noise)
-    known = np.isfinite(speeds) & (planted < swing)
-    planted = np.where(known, planted, 1.0)
-    v2 = np.where(known, speeds, 0.0) ** 2
-    still = np.where(known, 3.0 * np.log(swing / planted) - 0.5 * v2 * (1.0 / planted**2 - 1.0 / swing**2), 0.0)
-    level = np.zeros(speeds.shape)
-    cost = np.zeros(speeds.shape)  # log of what being held still costs a foot in the air
-    if heights is not None:
-        heights = np.asarray(heights, dtype=np.float64)
-        if heights.shape != speeds.shape:
-            raise ValueError(f"heights must be {speeds.shape}, got {heights.shape}")
-        spread = np.broadcast_to(np.asarray(height_noise, dtype=np.float64), speeds.shape)
-        measured = known & np.isfinite(heights) & np.isfinite(spread)
-        spread = np.where(measured, spread, 0.0)
-        resting, lifted = np.hypot(FLOOR_HEIGHT_NOISE, spread), np.hypot(air, spread)
-        h2 = np.where(measured, heights, 0.0) ** 2
-        level = np.where(measured, np.log(lifted / resting) - 0.5 * h2 * (1.0 / resting**2 - 1.0 / lifted**2), 0.0)
-        cost = np.where(measured, np.log(held) * (1.0 - (resting / lifted) ** 2), 0.0)
-    log_ratio = still - np.maximum(0.0, still + cost - level)
-    log_ratio = np.where(known, log_ratio, -np.inf).max(-1)
-    ratio = np.where(np.isfinite(log_ratio), np.exp(log_ratio), 1.0)
-    return p * ratio / np.maximum(p * ratio + 1.0 - p, 1e-12)
-
-
-def _speed_noise_gain(fps: float) -> float:
-    """Spread of one component of :func:`flex2anim.cleanup.foot_speeds`' velocity per metre of
-    white position noise, s^-1: the norm of its response to a unit displacement of one frame."""
-    half = int(fps) + 2  # a second either side: past the smoothing kernel's reach
-    impulse = np.zeros((2 * half + 1, 1, 3))
-    impulse[half, 0, 0] = 1.0
-    return float(np.linalg.norm(foot_speeds(impulse, fps)[:, 0]))
 
 
 _PELVIS, _THORAX = INPUT_JOINT_NAMES.index("pelvis"), INPUT_JOINT_NAMES.index("thorax")
@@ -625,7 +540,7 @@ def _up_hint(problem: _Problem) -> np.ndarray:
 
 def _measured_contacts(problem: _Problem, options: RefineOptions) -> torch.Tensor:
     """``(T, 2)`` the problem's contacts given the speeds and heights of its calibration-stage joints
-    (:func:`contacts_given_measurements`); each joint is as uncertain as the views leave its position
+    (:func:`flex2anim.contact_evidence.contacts_given_measurements`); each joint is as uncertain as the views leave its position
     (its tie's weakest direction, :func:`_point_tie`; its speed through the speed's smoothing); a
     foot's height is its big toe's above the floor through the resting toes
     (:func:`flex2anim.floor.heights_above_floor`, up hinted by :func:`_up_hint`; no heights where no
@@ -648,7 +563,7 @@ def _measured_contacts(problem: _Problem, options: RefineOptions) -> torch.Tenso
     toes = heights_above_floor(points.reshape(shape + (3,))[:, :, 1], (speeds[:, :, 1] < RESTING_SPEED)
                                & np.isfinite(spread[:, :, 1]), _up_hint(problem))
     heights = None if toes is None else np.stack([toes, toes], axis=-1)
-    contacts = contacts_given_measurements(tensor_to_numpy(problem.contacts), speeds, _speed_noise_gain(problem.fps) * spread,
+    contacts = contacts_given_measurements(tensor_to_numpy(problem.contacts), speeds, speed_noise_gain(problem.fps) * spread,
                                            np.hypot(options.contact_sigma, FOOT_SPEED_NOISE), heights, spread)
     return torch.as_tensor(contacts, dtype=problem.contacts.dtype, device=problem.contacts.device)
 

@@ -17,9 +17,10 @@ from flex2anim.bundle import BundleProblem
 from flex2anim.camera import look_at, project, world_to_camera
 from flex2anim.evaluation.synthetic import synthetic_sample
 from flex2anim.inference import RunOptions, image_unit_keypoints, reconstruct_joints
+from flex2anim.contact_evidence import FLOOR_HEIGHT_NOISE, contacts_given_measurements
 from flex2anim.refine import (
-    FLOOR_HEIGHT_NOISE, NetworkAnswer, RefineOptions, _facing_doubt, _hat_basis, _pose_change_mm, _same_cameras,
-    _up_hint, body_points, contacts_given_measurements, refine,
+    NetworkAnswer, RefineOptions, _facing_doubt, _hat_basis, _pose_change_mm, _same_cameras, _up_hint, body_points,
+    refine,
 )
 from flex2anim.rotations import rotvec_to_matrix
 from flex2anim.cleanup import foot_speeds
