@@ -169,7 +169,11 @@ def size_weights(lengths: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
     their weighted mean at 0 keeps the body's total length (to first order); an unweighted mean lets
     a short bone halve while the long ones grow (seen: hips and head top at 0.5-0.64 of their start,
     legs and arms at 1.24-1.44, the body 25 % too large, on a clip with exact 2D)."""
+    if lengths.ndim != 1 or counts.shape != lengths.shape:
+        raise ValueError(f"lengths and counts must both be (B,), got {tuple(lengths.shape)} and {tuple(counts.shape)}")
     weights = counts.to(lengths.dtype) * lengths
+    if not bool((weights >= 0).all()) or not float(weights.sum()) > 0:
+        raise ValueError("lengths and counts must be non-negative, with some bone of positive length counted")
     return weights / weights.sum()
 
 

@@ -210,3 +210,12 @@ def test_view_information_is_small_only_along_the_depth_two_facing_cameras_share
     np.testing.assert_allclose(torch.diagonal(facing).numpy(), [5000.0, 5000.0, 0.0], atol=1e-6)
     square = torch.linalg.eigvalsh(information(np.array([[0.0, 0.0, -4.0], [4.0, 0.0, 0.0]]))).numpy()
     np.testing.assert_allclose(square, [2500.0, 2500.0, 5000.0], rtol=1e-9)
+
+
+def test_the_bodys_size_weighs_each_bone_by_its_length_and_use() -> None:
+    weights = size_weights(torch.tensor([0.1, 0.4, 0.2], dtype=torch.float64), torch.tensor([2, 2, 1]))
+    np.testing.assert_allclose(weights.numpy(), [0.2 / 1.2, 0.8 / 1.2, 0.2 / 1.2])
+    with pytest.raises(ValueError, match="both be"):
+        size_weights(torch.ones(3), torch.ones(2))
+    with pytest.raises(ValueError, match="non-negative"):
+        size_weights(torch.ones(2), torch.zeros(2))
