@@ -333,6 +333,15 @@ COARSE_STRIDE = 8
 COARSE_SCALE = 0.25
 
 
+#: Bones whose lengths the input joints fix only together (no input joint between them: the toe
+#: base, the neck, the shoulder): the body fit gives each such chain one length correction, so the
+#: views set the chain's length and the network's answer keeps the split.
+_JOINTLY_SEEN_BONES = (("foot", "toe"), ("neck", "head"), ("collar_root", "collar"))
+#: For each bone, the bone whose length correction it takes (its own, or its chain's first).
+_BONE_CORRECTION = torch.as_tensor([next((BONE_NAMES.index(g[0]) for g in _JOINTLY_SEEN_BONES if name in g), b)
+                                    for b, name in enumerate(BONE_NAMES)])
+
+
 def _hat_basis(frames: int, stride: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
     """``(frames, C)`` linear interpolation in time from ``C`` knots every ``stride`` frames (the last
     frame a knot too): column ``c`` is the hat function of knot ``c``."""
@@ -387,7 +396,7 @@ def _state(params: _Parameters, problem: _Problem) -> dict[str, torch.Tensor]:
     local = torch.cat([problem.local0[:, :1], parents.transpose(-1, -2) @ global_rot[:, 1:]], dim=1)
     # No gauge on the lengths: the calibrated cameras fix the scale (the calibration stage kept the
     # body's size), and a bone the views do not see keeps its start through the prior.
-    bones = problem.bones0 * torch.exp(params.bones)
+    bones = problem.bones0 * torch.exp(params.bones[_BONE_CORRECTION.to(params.bones.device)])
     root_rot = problem.root_rot0 @ rotvec_to_matrix(root_rot_fix)
     root_pos = problem.root_pos0 + root_pos_fix
     # The root-frame points straight from the root-frame rotations (what body_points(local, bones) gives).
@@ -427,7 +436,7 @@ def _objective(params: _Parameters, problem: _Problem, options: RefineOptions, r
     root_dev = ((root_cam - problem.net_root_cam) ** 2).sum((-1, -2)) / 2.0  # ~ angle^2
     prior = (problem.net_reliable * root_dev).sum() / options.root_rotation_sigma**2
     prior = prior + ((state["local"][:, 1:] - problem.local0[:, 1:]) ** 2).sum() / 2.0 / options.rotation_sigma**2
-    prior = prior + (params.bones**2).sum() / options.bone_sigma**2
+    prior = prior + (params.bones[_BONE_CORRECTION.to(params.bones.device)] ** 2).sum() / options.bone_sigma**2
     # Smoothness (accelerations in units per second^2).
     rate2 = problem.fps**2
     accel = state["world"].diff(n=2, dim=0) * rate2

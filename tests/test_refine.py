@@ -639,3 +639,22 @@ def test_the_views_correct_the_bodys_proportions_without_trading_short_bones_for
     seen = [b for b, name in enumerate(BONE_NAMES) if name != "hand"]  # the hand's end is no input joint
     ratio = result.bone_lengths[seen] / truth.bone_lengths[seen]
     assert np.ptp(ratio) < 0.08
+
+
+def test_bones_the_views_see_only_together_keep_the_networks_split() -> None:
+    """No input joint lies between the foot and the toe, the neck and the head, or the collar root
+    and the collar: the views fix each pair's chain, not how it splits, so the split stays the
+    network's (with a correction per bone, the collar root came out 6 % long and the collar 2 %
+    short on this clip; on a benchmark sample the toe 88 % long and the foot 26 % short)."""
+    sample, truth, focal = _truth(8)
+    keypoints = sample["keypoints_px"].copy()
+    toes = [INPUT_JOINT_NAMES.index(n) for n in ("left_big_toe", "right_big_toe")]
+    keypoints[0][:, toes, :2] += np.random.default_rng(8).normal(0, 15, (FRAMES, 2, 2))
+    size = sample["image_size"].astype(np.float64)
+    start = _perturbed(truth, np.random.default_rng(1), 6.0)
+    result = refine(start, image_unit_keypoints(keypoints, size[:, 0], size[:, 1]), size.max(-1), 30.0, focal, 0,
+                    RefineOptions(rig="static", focal_fixed=True))
+    assert result.refined
+    ratio = result.bone_lengths / start.bone_lengths
+    for first, second in (("foot", "toe"), ("neck", "head"), ("collar_root", "collar")):
+        assert ratio[BONE_NAMES.index(first)] == pytest.approx(ratio[BONE_NAMES.index(second)], rel=1e-5)
