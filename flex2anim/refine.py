@@ -375,6 +375,7 @@ class _Parameters(torch.nn.Module):
         self.root_pos_fine = zeros(frames, 3)
         self.basis = _hat_basis(frames, COARSE_STRIDE, dtype, device)
         self.coarse = zeros(self.basis.shape[1], 3 * joints + 3)
+        self.bone_correction = _BONE_CORRECTION.to(device)
 
     def corrections(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(local (T, J - 1, 3), root rotation (T, 3), root position (T, 3))`` axis-angle and metre
@@ -383,6 +384,11 @@ class _Parameters(torch.nn.Module):
         frames = smooth.shape[0]
         return (self.local_fine + smooth[:, :-6].reshape(frames, -1, 3), self.root_rot_fine + smooth[:, -6:-3],
                 self.root_pos_fine + smooth[:, -3:])
+
+    def bone_corrections(self) -> torch.Tensor:
+        """``(NUM_BONES,)`` log length corrections (a chain the views see only together shares one,
+        :data:`_JOINTLY_SEEN_BONES`)."""
+        return self.bones[self.bone_correction]
 
 
 def _state(params: _Parameters, problem: _Problem) -> dict[str, torch.Tensor]:
@@ -396,7 +402,7 @@ def _state(params: _Parameters, problem: _Problem) -> dict[str, torch.Tensor]:
     local = torch.cat([problem.local0[:, :1], parents.transpose(-1, -2) @ global_rot[:, 1:]], dim=1)
     # No gauge on the lengths: the calibrated cameras fix the scale (the calibration stage kept the
     # body's size), and a bone the views do not see keeps its start through the prior.
-    bones = problem.bones0 * torch.exp(params.bones[_BONE_CORRECTION.to(params.bones.device)])
+    bones = problem.bones0 * torch.exp(params.bone_corrections())
     root_rot = problem.root_rot0 @ rotvec_to_matrix(root_rot_fix)
     root_pos = problem.root_pos0 + root_pos_fix
     # The root-frame points straight from the root-frame rotations (what body_points(local, bones) gives).
@@ -436,7 +442,7 @@ def _objective(params: _Parameters, problem: _Problem, options: RefineOptions, r
     root_dev = ((root_cam - problem.net_root_cam) ** 2).sum((-1, -2)) / 2.0  # ~ angle^2
     prior = (problem.net_reliable * root_dev).sum() / options.root_rotation_sigma**2
     prior = prior + ((state["local"][:, 1:] - problem.local0[:, 1:]) ** 2).sum() / 2.0 / options.rotation_sigma**2
-    prior = prior + (params.bones[_BONE_CORRECTION.to(params.bones.device)] ** 2).sum() / options.bone_sigma**2
+    prior = prior + (params.bone_corrections() ** 2).sum() / options.bone_sigma**2
     # Smoothness (accelerations in units per second^2).
     rate2 = problem.fps**2
     accel = state["world"].diff(n=2, dim=0) * rate2
