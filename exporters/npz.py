@@ -19,7 +19,9 @@ Keys (``T`` frames, ``P`` skeleton points, ``K`` views; see ``docs/formats.md``)
   ``focal`` ``(K,)`` focal lengths in image units (``f_px / max(width, height)``; NaN when unknown);
   ``rig`` ``(K,)`` ``"static"``/``"moving"`` as the refinement modelled each camera (``""`` when not
   refined); ``reprojection_px`` ``(K,)`` median reprojection error of the result in pixels (NaN when
-  not refined).  Files without these keys (written before they existed) still read.
+  not refined); ``principal_point`` ``(K, 2)`` principal points in image units from the image centre
+  (x right, y down; NaN when not refined).  Files without these keys (written before they existed)
+  still read.
 * Optional (:data:`OPTIONAL_KEYS`, written by ``flex2anim run``): ``image_sizes`` ``(K, 2)`` each
   view's image width and height in pixels, ``image_size_estimated`` ``(K,)`` True where that size
   was guessed from the keypoints.
@@ -50,7 +52,7 @@ MOTION_KEYS: tuple[str, ...] = (
     "view_names", "joints_camera", "root_camera", "joints_world",
 )
 #: Optional keys describing the cameras.
-CAMERA_KEYS: tuple[str, ...] = ("camera_rotations", "camera_positions", "focal", "rig", "reprojection_px")
+CAMERA_KEYS: tuple[str, ...] = ("camera_rotations", "camera_positions", "focal", "rig", "reprojection_px", "principal_point")
 #: Keys written only when given (see the module docstring); readers ignore them.
 OPTIONAL_KEYS: tuple[str, ...] = ("image_sizes", "image_size_estimated")
 _JSON_DECIMALS = 6
@@ -119,7 +121,8 @@ def _camera_arrays(motion: Motion) -> dict[str, np.ndarray]:
     cameras = motion.cameras
     if cameras is None:
         return {"camera_rotations": np.zeros((0, frames, 3, 3), np.float32), "camera_positions": np.zeros((0, frames, 3), np.float32),
-                "focal": np.zeros(0, np.float32), "rig": np.array([], dtype=str), "reprojection_px": np.zeros(0, np.float32)}
+                "focal": np.zeros(0, np.float32), "rig": np.array([], dtype=str), "reprojection_px": np.zeros(0, np.float32),
+                "principal_point": np.zeros((0, 2), np.float32)}
     views = len(cameras.names)
     rotations, centres = camera_poses(motion)
     unknown = np.full(views, np.nan)
@@ -129,6 +132,8 @@ def _camera_arrays(motion: Motion) -> dict[str, np.ndarray]:
         "focal": np.asarray(unknown if cameras.focal is None else cameras.focal, dtype=np.float32),
         "rig": np.array(cameras.rig or ("",) * views, dtype=str).reshape(views),
         "reprojection_px": np.asarray(unknown if cameras.reprojection_px is None else cameras.reprojection_px, dtype=np.float32),
+        "principal_point": np.asarray(np.full((views, 2), np.nan) if cameras.principal is None else cameras.principal,
+                                      dtype=np.float32),
     }
 
 
@@ -204,14 +209,15 @@ def arrays_to_motion(arrays: Mapping[str, Any], path: str | Path) -> MotionFile:
 
 
 def _camera_fields(arrays: Mapping[str, Any], views: int, path: str | Path) -> dict[str, Any]:
-    """``focal``, ``rig`` and ``reprojection_px`` of a file (``None`` where absent or unknown)."""
-    fields: dict[str, Any] = {"focal": None, "rig": None, "reprojection_px": None}
-    for key in ("focal", "reprojection_px"):
+    """``focal``, ``rig``, ``reprojection_px`` and ``principal`` of a file (``None`` where absent or unknown)."""
+    fields: dict[str, Any] = {"focal": None, "rig": None, "reprojection_px": None, "principal": None}
+    for key, field, shape in (("focal", "focal", (views,)), ("reprojection_px", "reprojection_px", (views,)),
+                              ("principal_point", "principal", (views, 2))):
         if key in arrays:
             value = _numbers(arrays, key, path)
-            if value.shape != (views,):
-                raise InputError(f"'{key}' must have shape ({views},), got {value.shape}", path)
-            fields[key] = None if np.isnan(value).all() else value
+            if value.shape != shape:
+                raise InputError(f"'{key}' must have shape {shape}, got {value.shape}", path)
+            fields[field] = None if np.isnan(value).all() else value
     if "rig" in arrays:
         rig = tuple(str(r) for r in np.asarray(arrays["rig"]).reshape(-1))
         if len(rig) != views:

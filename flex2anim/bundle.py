@@ -2,7 +2,7 @@
 
 The unknowns are free 3D points per frame (a person's joints), one pinhole camera per view
 (world-from-camera rotation and centre: one pose for the clip if the view is *static*, one per frame
-if it is *moving*; a focal length in image units for the clip) and the lengths of a few rigid bones
+if it is *moving*; a focal length in image units and optionally a principal point for the clip) and the lengths of a few rigid bones
 shared by all frames (each a pair of points one bone apart).  The objective, a sum of squared normalised errors:
 
 * confidence-weighted Geman-McClure reprojection error of every point in every view (image units,
@@ -12,7 +12,9 @@ shared by all frames (each a pair of points one bone apart).  The objective, a s
 * priors: the points near a given body (weak: it fixes the gauge), the bone lengths' log ratios to
   their start (their mean weighted by the pairs' lengths, :func:`size_weights`, is fixed: absolute
   scale is not observable, and a short bone cannot shrink to let the long ones grow), the focal
-  lengths' log ratios to their start, and for a moving view small accelerations of its rotation
+  lengths' log ratios to their start, the principal points' offsets from the image centre (where
+  they are estimated: a camera's image is seldom centred on its axis to better than about 1 % of
+  its long side, and an offset the fit cannot take turns the camera instead), and for a moving view small accelerations of its rotation
   (the change of ``log(R_t^T R_{t+1})`` from frame to frame: a steady pan costs nothing) and centre.  (A
   zooming camera is fitted as one moving closer: the root-relative body it sees is the same.)
 
@@ -40,8 +42,14 @@ from flex2anim.arrays import tensor_to_numpy
 from flex2anim.camera import MIN_DEPTH, project, world_to_camera
 from flex2anim.rotations import cross_matrix, rotvec_to_inverse_right_jacobian, rotvec_to_matrix, small_matrix_to_rotvec
 
-#: Parameters of one camera in the solve: rotation correction (3), centre correction (3), log focal (1).
-CAMERA_PARAMETERS = 7
+#: Parameters of one camera in the solve: rotation correction (3), centre correction (3), log focal (1),
+#: principal point (2).
+CAMERA_PARAMETERS = 9
+#: The first of them, a moving view's per frame: rotation and centre.
+POSE_PARAMETERS = 6
+#: Where the log focal and the principal point sit among a camera's parameters.
+_FOCAL = POSE_PARAMETERS
+_PRINCIPAL = (POSE_PARAMETERS + 1, POSE_PARAMETERS + 2)
 #: A robust stage ends early once a step lowers its cost by less than this share (converged).
 STAGE_TOLERANCE = 3e-4
 #: Stiffness of the constraint keeping the body's size (:func:`size_weights`).
@@ -66,6 +74,8 @@ class BundleProblem:
         pairs: ``(P, 3)`` long: child point, parent point, bone (index into ``lengths``).
         moving: ``(K,)`` bool: the views with a camera per frame.
         rate: frames per second (the moving cameras' accelerations).
+        principal: ``(K, 2)`` principal points, image units (offsets from the image centre), estimated
+            (near 0, :attr:`BundleSettings.principal_sigma`); ``None``: at the centre, held there.
     """
 
     uv: torch.Tensor
@@ -81,6 +91,7 @@ class BundleProblem:
     pairs: torch.Tensor
     moving: torch.Tensor
     rate: float = 30.0
+    principal: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
         views, frames = self.uv.shape[:2]
@@ -90,6 +101,8 @@ class BundleProblem:
                              f"{tuple(self.cam_rot.shape)}, centres {tuple(self.cam_pos.shape)}, focal {tuple(self.focal.shape)}")
         if self.moving.shape != (views,):
             raise ValueError(f"moving must be ({views},), got {tuple(self.moving.shape)}")
+        if self.principal is not None and self.principal.shape != (views, 2):
+            raise ValueError(f"principal points must be ({views}, 2), got {tuple(self.principal.shape)}")
 
 
 @dataclass(frozen=True)
@@ -103,6 +116,7 @@ class BundleSettings:
         point_sigma: spread of the points around ``prior_points``, metres.
         bone_sigma: spread of the bone lengths around ``prior_lengths``, log units.
         focal_sigma: spread of the focal lengths around ``prior_focal``, log units.
+        principal_sigma: spread of the principal points around the image centre, image units.
         camera_acceleration_sigma: a moving camera's centre acceleration spread, metres / s^2, and
             its rotation's, radians / s^2.
         free_cameras: the cameras, focal lengths and bones move (else only the points: a triangulation).
@@ -118,6 +132,7 @@ class BundleSettings:
     point_sigma: float
     bone_sigma: float
     focal_sigma: float
+    principal_sigma: float = 0.01
     camera_acceleration_sigma: float = 6.0
     free_cameras: bool = True
     free_focal: bool = True
@@ -126,7 +141,7 @@ class BundleSettings:
 
     def __post_init__(self) -> None:
         if min(self.noise, self.robust_start, self.robust_end, self.rigid_sigma, self.point_sigma, self.bone_sigma,
-               self.focal_sigma, self.camera_acceleration_sigma) <= 0:
+               self.focal_sigma, self.principal_sigma, self.camera_acceleration_sigma) <= 0:
             raise ValueError("bundle adjustment spreads and robust scales must be positive")
         if self.stages < 1 or self.iterations < 0:
             raise ValueError(f"need at least one stage and no negative iterations, got {self.stages}, {self.iterations}")
@@ -144,6 +159,8 @@ def _reprojection(problem: BundleProblem) -> tuple[torch.Tensor, torch.Tensor, t
     """Camera-frame points ``(K, T, N, 3)``, projections and residuals ``(K, T, N, 2)``."""
     in_cam = world_to_camera(problem.points[None], problem.cam_rot, problem.cam_pos)
     uv = project(in_cam, problem.focal[:, None])
+    if problem.principal is not None:
+        uv = uv + problem.principal[:, None, None]
     return in_cam, uv, uv - problem.uv
 
 
@@ -213,30 +230,38 @@ def cost(problem: BundleProblem, settings: BundleSettings, robust: float) -> tor
     bones = _log_ratio(problem.lengths, problem.prior_lengths)
     total = total + (((bones - (_pair_size_weights(problem) * bones).sum()) / settings.bone_sigma) ** 2).sum()
     total = total + ((_log_ratio(problem.focal, problem.prior_focal) / settings.focal_sigma) ** 2).sum()
+    if problem.principal is not None:
+        total = total + ((problem.principal / settings.principal_sigma) ** 2).sum()
     return total + _camera_smoothness(problem, settings)
+
+
+def _camera_index(layout: np.ndarray, views: int, parameter: int) -> np.ndarray:
+    """``(K,)`` the unknowns of one shared camera parameter (:data:`_FOCAL`, :data:`_PRINCIPAL`) of every view."""
+    return layout[0, parameter: views * CAMERA_PARAMETERS: CAMERA_PARAMETERS]
 
 
 def parameter_layout(moving: np.ndarray, frames: int, bones: int) -> tuple[np.ndarray, int]:
     """Where each frame's camera and bone parameters sit in the vector of unknowns (the points aside).
 
-    First the parameters shared by all frames (the static views' 7 each, the moving views' focal
-    lengths, the bones'), then the moving views' rotations and centres frame by frame (so that the
-    system is banded in time).
+    First the parameters shared by all frames (the static views' :data:`CAMERA_PARAMETERS` each,
+    the moving views' focal lengths and principal points, the bones'), then the moving views'
+    rotations and centres frame by frame (so that the system is banded in time).
 
     Returns:
-        ``((T, 7 K + B) indices, number of unknowns)``: row ``t`` lists view 0's 7 parameters
-        (rotation, centre, log focal), view 1's, ..., then the bones'.
+        ``((T, 9 K + B) indices, number of unknowns)``: row ``t`` lists view 0's 9 parameters
+        (rotation, centre, log focal, principal point), view 1's, ..., then the bones'.
     """
     views = len(moving)
     static, moving_views = np.flatnonzero(~moving), np.flatnonzero(moving)
     layout = np.empty((frames, views, CAMERA_PARAMETERS), dtype=np.int64)
     layout[:, static] = CAMERA_PARAMETERS * np.arange(len(static))[:, None] + np.arange(CAMERA_PARAMETERS)
     offset = CAMERA_PARAMETERS * len(static)
-    layout[:, moving_views, 6] = offset + np.arange(len(moving_views))
-    offset += len(moving_views)
+    shared = CAMERA_PARAMETERS - POSE_PARAMETERS
+    layout[:, moving_views, POSE_PARAMETERS:] = offset + shared * np.arange(len(moving_views))[:, None] + np.arange(shared)
+    offset += shared * len(moving_views)
     bone_index = np.broadcast_to(offset + np.arange(bones), (frames, bones))
     offset += bones
-    pose = CAMERA_PARAMETERS - 1
+    pose = POSE_PARAMETERS
     slots = (np.arange(frames)[:, None, None] * len(moving_views) + np.arange(len(moving_views))[:, None]) * pose
     layout[:, moving_views, :pose] = offset + slots + np.arange(pose)
     return np.concatenate([layout.reshape(frames, -1), bone_index], axis=1), offset + frames * len(moving_views) * pose
@@ -248,7 +273,7 @@ class _System:
 
     Attributes:
         hpp: ``(T, 3N, 3N)`` points' blocks; gp: ``(T, 3N)``.
-        hpl: ``(T, 3N, L)`` points against the frame's ``L = 7 K + B`` camera and bone parameters.
+        hpl: ``(T, 3N, L)`` points against the frame's ``L = 9 K + B`` camera and bone parameters.
         hll: ``(T, L, L)`` those parameters' own per-frame terms (reprojection, rigid bones); gl: ``(T, L)``.
         prior: ``(U, U)`` sparse priors and smoothness over the ``U`` unknowns; gprior: ``(U,)``.
         layout: ``(T, L)`` :func:`parameter_layout`.
@@ -331,17 +356,21 @@ def _prior_terms(problem: BundleProblem, settings: BundleSettings, layout: np.nd
     add(sparse.csr_matrix(centred / settings.bone_sigma), centred @ log_bones / settings.bone_sigma, bone_index)
     ridge = np.sqrt(_MEAN_RIDGE) * bones * weights
     add(sparse.csr_matrix(ridge), ridge @ log_bones, bone_index)
-    # Focal lengths.
-    focal_index = layout[0, CAMERA_PARAMETERS - 1: views * CAMERA_PARAMETERS: CAMERA_PARAMETERS]
+    # Focal lengths and principal points.
     log_focal = tensor_to_numpy(_log_ratio(problem.focal, problem.prior_focal))
-    add(sparse.identity(views, format="csr") / settings.focal_sigma, log_focal / settings.focal_sigma, focal_index)
+    add(sparse.identity(views, format="csr") / settings.focal_sigma, log_focal / settings.focal_sigma,
+        _camera_index(layout, views, _FOCAL))
+    if problem.principal is not None:
+        principal = tensor_to_numpy(problem.principal).reshape(-1)
+        add(sparse.identity(2 * views, format="csr") / settings.principal_sigma, principal / settings.principal_sigma,
+            np.stack([_camera_index(layout, views, i) for i in _PRINCIPAL], axis=-1).reshape(-1))
     # Moving views: accelerations of rotation and centre.
     if frames >= 3:
         scale = problem.rate**2 / settings.camera_acceleration_sigma
         rotations, centres = tensor_to_numpy(problem.cam_rot), tensor_to_numpy(problem.cam_pos)
         second = np.broadcast_to(np.array([1.0, -2.0, 1.0])[:, None, None] * np.eye(3), (frames - 2, 3, 3, 3))
         for k in np.flatnonzero(tensor_to_numpy(problem.moving).astype(bool)):
-            index = layout[:, k * CAMERA_PARAMETERS: k * CAMERA_PARAMETERS + 6]  # (T, 6)
+            index = layout[:, k * CAMERA_PARAMETERS: k * CAMERA_PARAMETERS + POSE_PARAMETERS]  # (T, 6)
             turn, turn_blocks = _acceleration_blocks(rotations[k])
             move = np.diff(centres[k], n=2, axis=0)
             for residual, blocks, unknowns in ((turn, turn_blocks, index[:, :3]), (move, second, index[:, 3:])):
@@ -423,11 +452,15 @@ def _normal_equations(problem: BundleProblem, settings: BundleSettings, robust: 
     # Points-cameras block and the cameras' own, per frame.
     if free:
         j_rot = d_proj @ cross_matrix(in_cam)  # R exp([d]) -> X_cam moves by [X_cam]_x d
-        j_cam = torch.cat([j_rot, -j_point, uv[..., None]], dim=-1)  # (K, T, N, 2, 7)
+        # d(uv)/d(log f) is the projection before the principal point's offset; d(uv)/d(principal) is 1
+        # where the principal points are unknowns (else their columns are 0: held at the centre).
+        centred = uv if problem.principal is None else uv - problem.principal[:, None, None]
+        j_principal = torch.eye(2, dtype=dtype, device=device).expand(*uv.shape[:-1], 2, 2) * float(problem.principal is not None)
+        j_cam = torch.cat([j_rot, -j_point, centred[..., None], j_principal], dim=-1)  # (K, T, N, 2, 9)
         wj_cam = weight[..., None, None] * j_cam
-        hpc = torch.einsum("ktnai,ktnaj->tnikj", wj_point, j_cam)  # (T, N, 3, K, 7)
-        hcc = torch.einsum("ktnai,ktnaj->tkij", wj_cam, j_cam)  # (T, K, 7, 7)
-        gc = torch.einsum("ktnai,ktna->tki", wj_cam, residual)  # (T, K, 7)
+        hpc = torch.einsum("ktnai,ktnaj->tnikj", wj_point, j_cam)  # (T, N, 3, K, 9)
+        hcc = torch.einsum("ktnai,ktnaj->tkij", wj_cam, j_cam)  # (T, K, 9, 9)
+        gc = torch.einsum("ktnai,ktna->tki", wj_cam, residual)  # (T, K, 9)
     # Rigid bones: e = (|p_c - p_p| - L_b) / sigma.
     span, distance, length = _rigid(problem)
     child, parent, bone = problem.pairs.unbind(-1)
@@ -460,7 +493,7 @@ def _normal_equations(problem: BundleProblem, settings: BundleSettings, robust: 
     hpl = torch.cat([hpc.reshape(frames, 3 * points, cams), hpb.reshape(frames, 3 * points, bones)], dim=-1)
     layout, size = parameter_layout(problem.moving.cpu().numpy().astype(bool), frames, bones)
     prior, gprior = _prior_terms(problem, settings, layout, size)
-    moving_unknowns = frames * (CAMERA_PARAMETERS - 1) * int(problem.moving.sum())
+    moving_unknowns = frames * POSE_PARAMETERS * int(problem.moving.sum())
     return _System(hpp, gp, hpl, hll, gl, prior, gprior, layout, moving_unknowns)
 
 
@@ -477,8 +510,12 @@ def _frozen(problem: BundleProblem, settings: BundleSettings, layout: np.ndarray
     frozen = np.zeros(size, dtype=bool)
     if not settings.free_cameras:
         frozen[:] = True
-    elif not settings.free_focal:
-        frozen[layout[0, CAMERA_PARAMETERS - 1: views * CAMERA_PARAMETERS: CAMERA_PARAMETERS]] = True
+        return frozen
+    if not settings.free_focal:
+        frozen[_camera_index(layout, views, _FOCAL)] = True
+    if problem.principal is None:
+        for parameter in _PRINCIPAL:
+            frozen[_camera_index(layout, views, parameter)] = True
     return frozen
 
 
@@ -550,14 +587,15 @@ def _step(problem: BundleProblem, settings: BundleSettings, system: _System, dam
         delta[free] = -_solve_bordered(schur, rhs, free, size - system.moving_unknowns)
     local = torch.as_tensor(delta[system.layout], dtype=y.dtype, device=y.device)  # (T, L)
     delta_points = -y - (z @ local[..., None])[..., 0]
-    cams = local[:, : views * CAMERA_PARAMETERS].reshape(frames, views, CAMERA_PARAMETERS).transpose(0, 1)  # (K, T, 7)
+    cams = local[:, : views * CAMERA_PARAMETERS].reshape(frames, views, CAMERA_PARAMETERS).transpose(0, 1)  # (K, T, 9)
     bone_step = local[0, views * CAMERA_PARAMETERS:]
     return replace(
         problem,
         points=problem.points + delta_points.reshape(frames, -1, 3),
         cam_rot=problem.cam_rot @ rotvec_to_matrix(cams[..., :3]),
         cam_pos=problem.cam_pos + cams[..., 3:6],
-        focal=problem.focal * torch.exp(cams[:, 0, 6]),
+        focal=problem.focal * torch.exp(cams[:, 0, _FOCAL]),
+        principal=None if problem.principal is None else problem.principal + cams[:, 0, list(_PRINCIPAL)],
         lengths=problem.lengths * torch.exp(bone_step - (_pair_size_weights(problem) * bone_step).sum()),
     )
 
@@ -568,7 +606,8 @@ def adjust(problem: BundleProblem, settings: BundleSettings, deadline: float | N
     :data:`STAGE_TOLERANCE` of the cost).
 
     Returns:
-        the problem with the solved points, cameras, focal lengths and bone lengths (the data and
+        the problem with the solved points, cameras, focal lengths, principal points (where
+        estimated) and bone lengths (the data and
         priors unchanged).  With ``deadline`` (a :func:`time.perf_counter` value) it stops early.
     """
     damping = 1e-3

@@ -443,6 +443,7 @@ def answer_to_motion(
         focal=(focal if refinement is None else refinement.focal).astype(np.float64),
         rig=None if refinement is None else refinement.rig,
         reprojection_px=None if refinement is None else refinement.reprojection_px,
+        principal=None if refinement is None else refinement.principal.astype(np.float64),
     )
     motion = Motion(
         skeleton=skeleton,

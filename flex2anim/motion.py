@@ -27,6 +27,8 @@ class CameraTracks:
         root_positions: ``(K, T, 3)`` root position in each camera frame, metres
             (x right, y down, z forward).
         focal: ``(K,)`` focal lengths in image units (``f_px / max(width, height)``), or ``None``.
+        principal: ``(K, 2)`` principal points, image units from the image centre (x right, y down),
+            when the cameras were estimated, else ``None``.
         rig: ``K`` of ``"static"``/``"moving"`` when the cameras were estimated, else ``None``.
         reprojection_px: ``(K,)`` median reprojection error of the result in each view, pixels, or ``None``.
     """
@@ -37,6 +39,7 @@ class CameraTracks:
     focal: np.ndarray | None = None
     rig: tuple[str, ...] | None = None
     reprojection_px: np.ndarray | None = None
+    principal: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         k = len(self.names)
@@ -48,6 +51,8 @@ class CameraTracks:
             value = getattr(self, name)
             if value is not None and np.shape(value) != (k,):
                 raise ValueError(f"{name} must be ({k},), got {np.shape(value)}")
+        if self.principal is not None and np.shape(self.principal) != (k, 2):
+            raise ValueError(f"principal must be ({k}, 2), got {np.shape(self.principal)}")
         if self.rig is not None and len(self.rig) != k:
             raise ValueError(f"rig must name {k} views, got {len(self.rig)}")
 

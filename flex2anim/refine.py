@@ -85,6 +85,10 @@ class RefineOptions:
         time_budget: stop early after this many seconds (``None``: no limit).
         focal_fixed: focal lengths are held at their initial value (the user gave them).
         focal_prior_sigma: spread of the focal prior, in log units.
+        principal_sigma: spread of each view's principal point around the image centre, image units
+            (0.01 = ~19 px at 1920); 0 holds them at the centre. They are estimated with the first
+            static calibration and kept for the views that stay static (a static fit of a moving view
+            would take its motion for an offset).
         noise_px: expected 2D detection noise, in image units of the long side (0.005 = ~10 px at 1920).
         robust_start, robust_end: the Geman-McClure scale at the start and the end of the annealing,
             image units.
@@ -128,6 +132,7 @@ class RefineOptions:
     time_budget: float | None = None
     focal_fixed: bool = False
     focal_prior_sigma: float = 0.3
+    principal_sigma: float = 0.01
     noise_px: float = 0.005
     robust_start: float = 0.06
     robust_end: float = 0.01
@@ -158,6 +163,8 @@ class RefineOptions:
             raise InputError(f"refinement iterations must not be negative, got {self.iterations}")
         if self.time_budget is not None and not self.time_budget > 0:
             raise InputError(f"refinement time budget must be positive, got {self.time_budget}")
+        if not self.principal_sigma >= 0:
+            raise InputError(f"principal point spread must not be negative, got {self.principal_sigma}")
         if self.chunk_frames < 2 * self.overlap_frames + 2:
             raise ValueError("chunk_frames must exceed twice overlap_frames")
 
@@ -203,6 +210,7 @@ class Refinement:
             reference camera's initial frame).
         camera_positions: ``(K, T, 3)`` camera centres in that world, metres.
         focal: ``(K,)`` focal lengths in image units.
+        principal: ``(K, 2)`` principal points, image units from the image centre (x right, y down).
         rig: ``K`` of ``"static"``/``"moving"``.
         reprojection_px: ``(K,)`` median reprojection error of the result, pixels.
         raw_reprojection_px: ``(K,)`` the same for the network's own answer (each view with its own root).
@@ -222,6 +230,7 @@ class Refinement:
     camera_rotations: np.ndarray
     camera_positions: np.ndarray
     focal: np.ndarray
+    principal: np.ndarray
     rig: tuple[str, ...]
     reprojection_px: np.ndarray
     raw_reprojection_px: np.ndarray
@@ -325,6 +334,7 @@ class _Problem:
     points: torch.Tensor | None = None  # (T, N, 3) input joints from the calibration stage, world
     point_tie: torch.Tensor | None = None  # (T, N, 3, 3) the body fit's pull towards them, metres^-2
     precision: torch.Tensor | None = None  # (K,) data weight of each view in the body fit (1: the expected noise)
+    principal: torch.Tensor | None = None  # (K, 2) principal points ``uv`` was re-centred on, image units
 
 
 #: Knot spacing of the body fit's coarse corrections, frames, and the share of a knot's value they
@@ -503,7 +513,7 @@ _RIGID_BONES = sorted({b for _, _, b in _RIGID_PAIRS})
 
 
 def _calibrated(problem: _Problem, options: RefineOptions, deadline: float | None, free_cameras: bool = True,
-                recalibrate: bool = False) -> _Problem:
+                recalibrate: bool = False, principal: bool = False) -> _Problem:
     """The cameras and focal lengths estimated with the person as the calibration object.
 
     The body is relaxed to free 3D input joints per frame (near the network's body, rigid bones
@@ -513,12 +523,14 @@ def _calibrated(problem: _Problem, options: RefineOptions, deadline: float | Non
     from an earlier calibration (on other frames, or static where a view moves), so the joints start
     from their triangulation through them rather than from the network's body.  Solved by
     Levenberg-Marquardt (:mod:`flex2anim.bundle`; a moving view has a pose per frame, smooth in time).
+    With ``principal`` each view's principal point is estimated too, and the returned problem's
+    observations are re-centred on it (its ``principal``).
     """
     with torch.no_grad():
         body = body_points(problem.local0, problem.bones0)
         start = (body @ problem.root_rot0.transpose(-1, -2) + problem.root_pos0[:, None])[:, list(INPUT_INDICES)]
-    cam_rot, cam_pos, focal, bones, points, precision, tie = _bundle_adjusted(
-        problem, start, options, deadline, free_cameras, recalibrate or not free_cameras)
+    cam_rot, cam_pos, focal, bones, points, precision, tie, centre = _bundle_adjusted(
+        problem, start, options, deadline, free_cameras, recalibrate or not free_cameras, principal)
     with torch.no_grad():
         # The world root follows: each frame's network body aligned with the calibrated points.
         root_rot, root_pos = _align_bodies(body[:, list(INPUT_INDICES)], points, problem.weight.sum(0))
@@ -527,6 +539,8 @@ def _calibrated(problem: _Problem, options: RefineOptions, deadline: float | Non
     calibrated = replace(problem, cam_rot0=cam_rot, cam_pos0=cam_pos, focal0=focal, bones0=bones, root_rot0=root_rot,
                          root_pos0=root_pos, points=points, point_tie=tie, precision=precision, local0=local,
                          global0=global0)
+    if centre is not None:
+        calibrated = replace(calibrated, uv=problem.uv - centre[:, None, None], principal=centre)
     return replace(calibrated, contacts=_measured_contacts(calibrated, options))
 
 
@@ -592,11 +606,13 @@ _TRIANGULATION_STEPS = 3
 
 
 def _bundle_adjusted(problem: _Problem, start: torch.Tensor, options: RefineOptions, deadline: float | None,
-                     free_cameras: bool, triangulate_start: bool) -> tuple[torch.Tensor, ...]:
+                     free_cameras: bool, triangulate_start: bool, principal: bool = False
+                     ) -> tuple[torch.Tensor, ...]:
     """Cameras and free joints by bundle adjustment: ``(cam_rot (K, 1 or T, 3, 3), cam_pos (K, 1 or T, 3),
     focal (K,), bones (NUM_BONES,), points (T, N, 3), each view's precision (K,) (:func:`_view_precision`),
-    the body fit's tie to the points (T, N, 3, 3) (:func:`_point_tie`))`` in the problem's dtype (a pose
-    per frame where some view moves)."""
+    the body fit's tie to the points (T, N, 3, 3) (:func:`_point_tie`), the principal points (K, 2) or
+    None)`` in the problem's dtype (a pose per frame where some view moves); with ``principal`` the
+    principal points are estimated (offsets of ``problem.uv``'s centre)."""
     f64 = lambda x: x.detach().to(torch.float64)  # noqa: E731
     rigid = torch.tensor([(c, p, _RIGID_BONES.index(b)) for c, p, b in _RIGID_PAIRS], device=start.device)
     lengths = f64(problem.bones0[_RIGID_BONES])
@@ -610,11 +626,13 @@ def _bundle_adjusted(problem: _Problem, start: torch.Tensor, options: RefineOpti
         cam_rot=f64(problem.cam_rot0).expand(views, frames, 3, 3), cam_pos=f64(problem.cam_pos0).expand(views, frames, 3),
         focal=f64(problem.focal0), lengths=lengths, prior_lengths=lengths, prior_focal=f64(problem.focal0), pairs=rigid,
         moving=problem.moving.clone(), rate=problem.fps,
+        principal=torch.zeros(views, 2, dtype=torch.float64, device=start.device) if principal and free_cameras else None,
     )
     settings = BundleSettings(
         noise=options.noise_px, robust_start=options.robust_start, robust_end=options.robust_end,
         rigid_sigma=_RIGID_SIGMA, point_sigma=_POINT_SIGMA, bone_sigma=options.bone_sigma,
-        focal_sigma=options.focal_prior_sigma, camera_acceleration_sigma=options.camera_acceleration_sigma,
+        focal_sigma=options.focal_prior_sigma, principal_sigma=options.principal_sigma or 1.0,
+        camera_acceleration_sigma=options.camera_acceleration_sigma,
         free_cameras=free_cameras, free_focal=not options.focal_fixed, stages=_BUNDLE_STAGES if free_cameras else _TRIANGULATION_STAGES,
         iterations=_BUNDLE_STEPS if free_cameras else _TRIANGULATION_STEPS,
     )
@@ -642,8 +660,9 @@ def _bundle_adjusted(problem: _Problem, start: torch.Tensor, options: RefineOpti
                                 dtype=solved.weight.dtype, device=solved.weight.device)
     information = view_information(replace(solved, weight=solved.weight * precision[:, None, None]), settings, options.robust_end)
     tie = _point_tie(information, solved.weight, options)
+    centre = None if solved.principal is None else solved.principal.to(dtype)
     return (cam_rot.to(dtype), cam_pos.to(dtype), solved.focal.to(dtype), bones, solved.points.to(dtype), precision.to(dtype),
-            tie.to(dtype))
+            tie.to(dtype), centre)
 
 
 #: A view agrees with a joint's position when it sees it within this many noise spreads.
@@ -940,7 +959,12 @@ def _refine(
         root_rot0, root_pos0 = _initial_world(sub_answer, cam_rot[:, sub], cam_pos[:, sub], weights.mean(-1) * sub_answer.reliable)
         problem = _problem(uv[:, sub], weights, pixel_scale, sub_answer, root_rot0, root_pos0, cam_rot[:, :1],
                            cam_pos[:, :1], focal, np.zeros(views, dtype=bool), fps / stride, device)
-        problem = _calibrated(problem, options, deadline)
+        problem = _calibrated(problem, options, deadline, principal=options.principal_sigma > 0)
+        # From here on the observations are centred on the principal points found (a view that turns
+        # out to move goes back to its image centre below).
+        principal = np.zeros((views, 2)) if problem.principal is None else tensor_to_numpy(problem.principal).astype(np.float64)
+        centred_uv = uv
+        uv = centred_uv - principal[:, None, None]
         # Further starts, each kept when it explains the 2D better: from the 2D alone (essential
         # matrices; the network's relative cameras can be far off: a view it reads back to front, wide
         # baselines), and from the cameras the caller gave. The 2D's start is skipped where the
@@ -993,6 +1017,10 @@ def _refine(
         if chosen is not None:
             notes += (f"cameras: the start from {chosen} fitted better than the network's",)
         moving |= decided
+        if np.any(principal[moving]):
+            principal[moving] = 0.0
+            uv = centred_uv - principal[:, None, None]
+            probed = None  # its calibration saw the moving views' observations off their image centre
         notes += why
         rigs = tuple("moving" if m else "static" for m in moving)
         fixed = not moving.any()
@@ -1062,12 +1090,13 @@ def _refine(
         rot_t, pos_t = implied_cameras(network, reference)
         return Refinement(
             network.local_rotations, network.bone_lengths, network.root_rotations, network.root_positions, rot_t,
-            pos_t, start_focal, rigs, raw_px, raw_px, tuple(flagged), network.contacts, False, seconds, notes,
+            pos_t, start_focal, np.zeros((views, 2)), rigs, raw_px, raw_px, tuple(flagged), network.contacts, False,
+            seconds, notes,
         )
     return Refinement(
         out["local"].astype(np.float32), bones.astype(np.float32), root_cam_rot, root_cam_pos, out["cam_rot"],
-        out["cam_pos"], focal, rigs, refined_px, raw_px, tuple(flagged), out["contacts"].astype(np.float32), True,
-        seconds, notes,
+        out["cam_pos"], focal, principal, rigs, refined_px, raw_px, tuple(flagged), out["contacts"].astype(np.float32),
+        True, seconds, notes,
     )
 
 

@@ -9,8 +9,8 @@ import pytest
 import torch
 
 from flex2anim.bundle import (
-    BundleProblem, BundleSettings, _normal_equations, adjust, cost, gradient, parameter_layout, size_weights, smooth_points,
-    view_information,
+    CAMERA_PARAMETERS, POSE_PARAMETERS, BundleProblem, BundleSettings, _normal_equations, adjust, cost, gradient, parameter_layout, size_weights, smooth_points,
+    squared_errors, view_information,
 )
 from flex2anim.camera import look_at, project, world_to_camera
 from flex2anim.rotations import rotvec_to_matrix
@@ -72,30 +72,35 @@ def _relative_angles_deg(rot: torch.Tensor, truth: torch.Tensor) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(cos.numpy(), -1, 1)))
 
 
+@pytest.mark.parametrize("principal", [False, True])
 @pytest.mark.parametrize("moving", [(), (1, 3)])
-def test_normal_equations_gradient_matches_autograd(moving: tuple[int, ...]) -> None:
+def test_normal_equations_gradient_matches_autograd(moving: tuple[int, ...], principal: bool) -> None:
     problem, *_ = _problem(1, noise=0.004, moving=moving)
     # Moving views start off their smooth path (the acceleration terms count).
     wobble = torch.as_tensor(np.random.default_rng(9).normal(0, 0.02, (VIEWS, FRAMES, 3)))
     still = ~problem.moving[:, None, None]
     problem = replace(problem, lengths=problem.prior_lengths, cam_rot=problem.cam_rot @ rotvec_to_matrix(wobble.where(~still, 0.0)),
-                      cam_pos=problem.cam_pos + wobble.where(~still, 0.0))
+                      cam_pos=problem.cam_pos + wobble.where(~still, 0.0),
+                      principal=torch.as_tensor(np.random.default_rng(4).normal(0, 0.01, (VIEWS, 2))) if principal else None)
     points = problem.points.clone().requires_grad_(True)
-    poses = torch.zeros(VIEWS, FRAMES, 6, dtype=torch.float64, requires_grad=True)
+    poses = torch.zeros(VIEWS, FRAMES, POSE_PARAMETERS, dtype=torch.float64, requires_grad=True)
     log_focal = torch.zeros(VIEWS, dtype=torch.float64, requires_grad=True)
+    offsets = torch.zeros(VIEWS, 2, dtype=torch.float64, requires_grad=True)
     bones = torch.zeros(4, dtype=torch.float64, requires_grad=True)
     moved = replace(problem, points=points, cam_rot=problem.cam_rot @ rotvec_to_matrix(poses[..., :3]),
                     cam_pos=problem.cam_pos + poses[..., 3:], focal=problem.focal * torch.exp(log_focal),
-                    lengths=problem.lengths * torch.exp(bones))
+                    lengths=problem.lengths * torch.exp(bones), principal=problem.principal + offsets if principal else None)
     cost(moved, SETTINGS, 0.03).backward()
     system = _normal_equations(problem, SETTINGS, 0.03)
     gp, g = gradient(system)
     layout, size = parameter_layout(problem.moving.numpy(), FRAMES, 4)
     # The autograd gradient in the solver's unknowns: a static view's frames share theirs.
     expected = np.zeros(size)
-    cams = torch.cat([poses.grad, log_focal.grad[:, None, None].expand(VIEWS, FRAMES, 1) / FRAMES], -1)  # (K, T, 7)
-    np.add.at(expected, layout[:, : VIEWS * 7].reshape(FRAMES, VIEWS, 7).transpose(1, 0, 2), cams.numpy())
-    np.add.at(expected, layout[0, VIEWS * 7:], bones.grad.numpy())
+    shared = torch.cat([log_focal.grad[:, None], offsets.grad if principal else torch.zeros(VIEWS, 2, dtype=torch.float64)], -1)
+    cams = torch.cat([poses.grad, shared[:, None].expand(VIEWS, FRAMES, 3) / FRAMES], -1)  # (K, T, 9)
+    width = VIEWS * CAMERA_PARAMETERS
+    np.add.at(expected, layout[:, :width].reshape(FRAMES, VIEWS, CAMERA_PARAMETERS).transpose(1, 0, 2), cams.numpy())
+    np.add.at(expected, layout[0, width:], bones.grad.numpy())
     # cost is a sum of squares r^2, the normal equations carry J^T r: half its gradient.
     np.testing.assert_allclose(gp.numpy(), points.grad.reshape(FRAMES, -1).numpy() / 2, rtol=1e-6, atol=1e-6 * gp.abs().max().item())
     np.testing.assert_allclose(g, expected / 2, rtol=1e-6, atol=1e-6 * np.abs(g).max())
@@ -135,6 +140,30 @@ def test_exact_2d_recovers_cameras_and_focal_lengths() -> None:
     truth = torch.stack([(truth_points[:, PAIRS[PAIRS[:, 2] == b, 0]] - truth_points[:, PAIRS[PAIRS[:, 2] == b, 1]]).norm(dim=-1).mean()
                          for b in range(4)])
     np.testing.assert_allclose(ratio.numpy(), (truth / truth[0]).numpy(), rtol=2e-3)
+
+
+def test_off_centre_principal_points_are_estimated() -> None:
+    """Images not centred on their cameras' axes (by 0.4-1.5 % of the long side): held at the centre,
+    the cameras turn to take the offsets; estimated, the 2D fits better, the cameras turn less and the
+    offsets found point the true way. (A rotation nearly mimics an offset: the two are told apart
+    only by perspective, so the offsets are found only in part.)"""
+    problem, _, truth_rot, _ = _problem(2)
+    offsets = torch.tensor([[0.012, -0.008], [-0.010, 0.006], [0.004, 0.015], [-0.007, -0.012]], dtype=torch.float64)
+    shifted = replace(problem, uv=problem.uv + offsets[:, None, None])
+    settings = replace(SETTINGS, principal_sigma=0.03)
+    centred = adjust(shifted, settings)
+    solved = adjust(replace(shifted, principal=torch.zeros(VIEWS, 2, dtype=torch.float64)), settings)
+    assert centred.principal is None
+    assert float(squared_errors(solved).max()) < 0.25 * float(squared_errors(centred).max())
+    assert _relative_angles_deg(solved.cam_rot, truth_rot).max() < 0.7 * _relative_angles_deg(centred.cam_rot, truth_rot).max()
+    assert np.all(np.sign(solved.principal.numpy()) == np.sign(offsets.numpy()))
+    assert np.corrcoef(solved.principal.numpy().ravel(), offsets.numpy().ravel())[0, 1] > 0.8
+
+
+def test_principal_points_must_be_one_per_view() -> None:
+    problem, *_ = _problem(0)
+    with pytest.raises(ValueError, match="principal points"):
+        replace(problem, principal=torch.zeros(VIEWS + 1, 2, dtype=torch.float64))
 
 
 def test_moving_cameras_are_followed_frame_by_frame() -> None:

@@ -142,7 +142,7 @@ def test_scaling_a_refinement_keeps_its_reprojection() -> None:
         local_rotations=np.broadcast_to(np.eye(3), (frames, NUM_JOINTS, 3, 3)).copy(),
         bone_lengths=DEFAULT_BONE_LENGTHS.copy(), root_rotations=rotations,
         root_positions=rng.normal(size=(views, frames, 3)) + [0.0, 0.0, 5.0], camera_rotations=rotations,
-        camera_positions=rng.normal(size=(views, frames, 3)), focal=np.ones(views), rig=("static", "moving"),
+        camera_positions=rng.normal(size=(views, frames, 3)), focal=np.ones(views), principal=np.zeros((views, 2)), rig=("static", "moving"),
         reprojection_px=np.ones(views), raw_reprojection_px=np.ones(views), flagged=(), contacts=np.zeros((frames, 2)),
         refined=True, seconds=0.0,
     )

@@ -31,6 +31,7 @@ def _shapes(points: int, views: int) -> dict[str, tuple[int, ...]]:
         "view_names": (views,), "joints_camera": (views, FRAMES, 17, 3), "root_camera": (views, FRAMES, 3),
         "joints_world": (FRAMES, 17, 3), "camera_rotations": (views, FRAMES, 3, 3),
         "camera_positions": (views, FRAMES, 3), "focal": (views,), "rig": (views,), "reprojection_px": (views,),
+        "principal_point": (views, 2),
     }
 
 
@@ -60,18 +61,20 @@ def test_npz_keys_shapes_and_values(motion, tmp_path):
         root_in_cam = np.einsum("tji,tj->ti", world_from_cam_file[k], motion.root_positions - arrays["camera_positions"][k])
         np.testing.assert_allclose(root_in_cam, motion.cameras.root_positions[k], atol=1e-4)
     assert np.isnan(arrays["focal"]).all() and list(arrays["rig"]) == ["", "", ""]  # not estimated
+    assert np.isnan(arrays["principal_point"]).all()
 
 
 def test_refined_camera_fields_round_trip(motion, tmp_path):
     from dataclasses import replace
 
     cameras = replace(motion.cameras, focal=np.array([0.9, 1.0, 1.1]), rig=("static", "moving", "static"),
-                      reprojection_px=np.array([4.0, 5.5, 6.0]))
+                      reprojection_px=np.array([4.0, 5.5, 6.0]), principal=np.array([[0.01, -0.004], [0.0, 0.0], [-0.02, 0.007]]))
     path = tmp_path / "clip.npz"
     write_npz(replace(motion, cameras=cameras), path)
     back = read_motion_file(path).motion.cameras
     np.testing.assert_allclose(back.focal, cameras.focal, rtol=1e-6)
     np.testing.assert_allclose(back.reprojection_px, cameras.reprojection_px, rtol=1e-6)
+    np.testing.assert_allclose(back.principal, cameras.principal, rtol=1e-6)
     assert back.rig == cameras.rig
 
 
