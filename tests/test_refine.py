@@ -140,6 +140,32 @@ def test_refinement_from_a_perturbed_truth_converges_back() -> None:
         assert _angle(true_relative, relative) < 0.75
 
 
+def test_off_centre_principal_points_are_estimated_and_bring_the_cameras_closer() -> None:
+    """Exact 2D of four static views whose images are off their axes by 0.4-1.5 % of the long side:
+    with the principal points estimated every relative camera rotation is nearer the truth than with
+    them held at the centre, and the offsets found point the true way (the views tell an offset from
+    a turn only by perspective, so they are found in part)."""
+    sample, truth, focal = _truth(0, views=4)
+    size = sample["image_size"].astype(np.float64)
+    offsets = np.array([[0.012, -0.008], [-0.010, 0.006], [0.004, 0.015], [-0.007, -0.012]])
+    pixels = sample["keypoints_px"].copy()
+    pixels[..., :2] += (offsets * size.max(-1, keepdims=True))[:, None, None]
+    keypoints = image_unit_keypoints(pixels, size[:, 0], size[:, 1])
+    start = _perturbed(truth, np.random.default_rng(1), degrees=6.0)
+    world_from_cam = sample["camera_rotations"][:, 0]
+    errors = {}
+    for sigma in (0.0, 0.01):
+        result = refine(start, keypoints, size.max(-1), 30.0, focal, 0,
+                        RefineOptions(rig="static", focal_fixed=True, principal_sigma=sigma))
+        assert result.refined
+        errors[sigma] = np.array([_angle(world_from_cam[0].T @ world_from_cam[k],
+                                         result.camera_rotations[0, 0].T @ result.camera_rotations[k, 0]) for k in (1, 2, 3)])
+    assert np.all(errors[0.01] < errors[0.0])
+    assert np.all(np.sign(result.principal) == np.sign(offsets))
+    held = refine(start, keypoints, size.max(-1), 30.0, focal, 0, RefineOptions(rig="static", principal_sigma=0.0))
+    assert np.all(held.principal == 0.0)
+
+
 def test_a_static_rig_comes_out_static() -> None:
     sample, truth, focal = _truth(2)
     size = sample["image_size"].astype(np.float64)
@@ -340,6 +366,8 @@ def test_one_view_is_not_refined_and_no_refine_is_the_raw_pipeline() -> None:
 def test_refine_options_are_checked() -> None:
     from flex2anim.errors import InputError
 
+    with pytest.raises(InputError, match="principal point"):
+        RefineOptions(principal_sigma=-0.01)
     with pytest.raises(InputError):
         RefineOptions(rig="wobbly")
     with pytest.raises(InputError):
