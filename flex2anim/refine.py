@@ -87,8 +87,8 @@ class RefineOptions:
         focal_prior_sigma: spread of the focal prior, in log units.
         principal_sigma: spread of each view's principal point around the image centre, image units
             (0.01 = ~19 px at 1920); 0 holds them at the centre. They are estimated with the first
-            static calibration and kept for the views that stay static (a static fit of a moving view
-            would take its motion for an offset).
+            static calibration, with :data:`MIN_PRINCIPAL_VIEWS` views or more, and kept for the
+            views that stay static (a static fit of a moving view would take its motion for an offset).
         noise_px: expected 2D detection noise, in image units of the long side (0.005 = ~10 px at 1920).
         robust_start, robust_end: the Geman-McClure scale at the start and the end of the annealing,
             image units.
@@ -959,7 +959,7 @@ def _refine(
         root_rot0, root_pos0 = _initial_world(sub_answer, cam_rot[:, sub], cam_pos[:, sub], weights.mean(-1) * sub_answer.reliable)
         problem = _problem(uv[:, sub], weights, pixel_scale, sub_answer, root_rot0, root_pos0, cam_rot[:, :1],
                            cam_pos[:, :1], focal, np.zeros(views, dtype=bool), fps / stride, device)
-        problem = _calibrated(problem, options, deadline, principal=options.principal_sigma > 0)
+        problem = _calibrated(problem, options, deadline, principal=options.principal_sigma > 0 and views >= MIN_PRINCIPAL_VIEWS)
         # From here on the observations are centred on the principal points found (a view that turns
         # out to move goes back to its image centre below).
         principal = np.zeros((views, 2)) if problem.principal is None else tensor_to_numpy(problem.principal).astype(np.float64)
@@ -1231,6 +1231,12 @@ def _point_residuals(problem: _Problem) -> np.ndarray:
     with torch.no_grad():
         uv = project(world_to_camera(problem.points[None], problem.cam_rot0, problem.cam_pos0), problem.focal0[:, None])
         return tensor_to_numpy(((uv - problem.uv) ** 2).sum(-1))
+
+
+#: Principal points are estimated only with at least this many views: two views' 2D fix their
+#: relative geometry only up to 7 numbers (a fundamental matrix), so an offset trades with a turn
+#: (2 noisy views, seed 0: 72.1 -> 72.9 mm static, 69.6 -> 71.0 moving with them estimated).
+MIN_PRINCIPAL_VIEWS = 3
 
 
 #: ``auto``: frames of the probe window on which each view is calibrated both static and moving.
