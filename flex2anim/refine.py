@@ -97,6 +97,8 @@ class RefineOptions:
         bone_sigma: spread of the bone lengths around the network's, log units.
         acceleration_sigma: scale of the body fit's Cauchy penalty ``log(1 + |a|^2 / sigma^2)`` on
             each joint's acceleration ``a``, metres / s^2.
+        output_acceleration_sigma: joint acceleration spread of the Gaussian smoother the body fit's
+            joints go through at the end, metres / s^2 (0: none; see :func:`_smoothed_output`).
         point_acceleration_sigma: joint acceleration spread of the Gaussian smoother of the
             calibration stage's joints (which the body fit is then drawn to), metres / s^2.
         camera_acceleration_sigma: moving cameras' centre acceleration spread, metres / s^2 (rotation:
@@ -141,6 +143,7 @@ class RefineOptions:
     bone_sigma: float = 0.15
     acceleration_sigma: float = 6.0
     point_acceleration_sigma: float = 6.0
+    output_acceleration_sigma: float = 12.0
     camera_acceleration_sigma: float = 6.0
     contact_sigma: float = 0.1
     point_sigma: float = 0.005
@@ -163,6 +166,8 @@ class RefineOptions:
             raise InputError(f"refinement iterations must not be negative, got {self.iterations}")
         if self.time_budget is not None and not self.time_budget > 0:
             raise InputError(f"refinement time budget must be positive, got {self.time_budget}")
+        if not self.output_acceleration_sigma >= 0:
+            raise InputError(f"output acceleration spread must not be negative, got {self.output_acceleration_sigma}")
         if not self.principal_sigma >= 0:
             raise InputError(f"principal point spread must not be negative, got {self.principal_sigma}")
         if self.chunk_frames < 2 * self.overlap_frames + 2:
@@ -1500,6 +1505,7 @@ def _fit_body(problem: _Problem, options: RefineOptions, deadline: float | None,
     with torch.no_grad():
         state = _state(params, problem)
         squared = tensor_to_numpy(_reprojection(state, problem))
+        state["local"] = _smoothed_output(state, problem, options)
         cam_rot_out = tensor_to_numpy(state["cam_rot"])
         cam_pos_out = tensor_to_numpy(state["cam_pos"])
         root_rot = tensor_to_numpy(state["root_rot"])
@@ -1513,6 +1519,32 @@ def _fit_body(problem: _Problem, options: RefineOptions, deadline: float | None,
         "root_rot_cam": root_rot_cam, "root_pos_cam": root_pos_cam, "squared": squared,
         "contacts": tensor_to_numpy(problem.contacts),
     }
+
+
+#: Spread of a fitted joint around itself in the output smoother where the views tell nothing of it, metres.
+_OUTPUT_KEEP_SIGMA = 0.05
+
+
+def _smoothed_output(state: dict[str, torch.Tensor], problem: _Problem, options: RefineOptions) -> torch.Tensor:
+    """``(T, J, 3, 3)`` the body fit's local rotations with its input joints smoothed in time.
+
+    The body fit reads the 2D again beside its tie to the calibration stage's smoothed joints, and
+    lets their noise back in: on noisy 2D a Gaussian filter of its joints lowered both the joint and
+    the acceleration errors. So the fitted input joints go through the calibration stage's smoother
+    (:func:`flex2anim.bundle.smooth_points`) once more, each held by its tie to the views
+    (:func:`_point_tie`; at least ``1 / _OUTPUT_KEEP_SIGMA^2`` in every direction) against
+    accelerations of spread ``options.output_acceleration_sigma``, and the limbs are swung onto the
+    smoothed joints (:func:`_swing_to_points`; twists, root and bones kept). Unchanged when it is 0,
+    the window has fewer than 3 frames or no tie.
+    """
+    local = state["local"]
+    if options.output_acceleration_sigma <= 0 or problem.point_tie is None or local.shape[0] < 3:
+        return local
+    inputs = tensor_to_numpy(state["inputs"]).astype(np.float64)
+    hold = tensor_to_numpy(problem.point_tie).astype(np.float64) + np.eye(3) / _OUTPUT_KEEP_SIGMA**2
+    smoothed = smooth_points(inputs, hold, problem.fps, options.output_acceleration_sigma)
+    targets = torch.as_tensor(smoothed, dtype=local.dtype, device=local.device)
+    return _swing_to_points(local, state["bones"], state["root_rot"], state["root_pos"], targets)
 
 
 #: Least per-view noise the body fit assumes, as a share of ``noise_px`` (exact 2D is not weighed infinitely).

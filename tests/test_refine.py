@@ -19,7 +19,8 @@ from flex2anim.evaluation.synthetic import synthetic_sample
 from flex2anim.inference import RunOptions, image_unit_keypoints, reconstruct_joints
 from flex2anim.contact_evidence import FLOOR_HEIGHT_NOISE, contacts_given_measurements
 from flex2anim.refine import (
-    NetworkAnswer, RefineOptions, _facing_doubt, _hat_basis, _pose_change_mm, _same_cameras, _up_hint, body_points,
+    NetworkAnswer, RefineOptions, _facing_doubt, _hat_basis, _pose_change_mm, _same_cameras, _smoothed_output, _up_hint,
+    body_points,
     refine,
 )
 from flex2anim.rotations import rotvec_to_matrix
@@ -164,6 +165,37 @@ def test_off_centre_principal_points_are_estimated_and_bring_the_cameras_closer(
     assert np.all(np.sign(result.principal) == np.sign(offsets))
     held = refine(start, keypoints, size.max(-1), 30.0, focal, 0, RefineOptions(rig="static", principal_sigma=0.0))
     assert np.all(held.principal == 0.0)
+
+
+def test_the_output_smoother_takes_the_jitter_out_of_the_fitted_joints() -> None:
+    """A slow arm swing with every joint jittered by ~2 degrees per frame: the output smoother brings
+    the limbs' joints nearer the smooth motion, with under a third of the accelerations; off, it changes nothing."""
+    from flex2anim.skeleton import DEFAULT_BONE_LENGTHS, JOINT_NAMES
+
+    frames = 60
+    rng = np.random.default_rng(0)
+    swing = 0.5 * np.sin(2 * np.pi * np.arange(frames) / frames)
+    smooth = np.broadcast_to(np.eye(3), (frames, len(JOINT_NAMES), 3, 3)).copy()
+    smooth[:, JOINT_NAMES.index("LeftArm")] = Rotation.from_rotvec(swing[:, None] * [0.0, 0.0, 1.0]).as_matrix()
+    jittered = smooth @ Rotation.from_rotvec(rng.normal(0, 0.035, (frames * len(JOINT_NAMES), 3))).as_matrix().reshape(smooth.shape)
+    bones = torch.as_tensor(DEFAULT_BONE_LENGTHS, dtype=torch.float64)
+    root_rot = torch.eye(3, dtype=torch.float64).expand(frames, 3, 3)
+    root_pos = torch.tensor([0.0, 0.0, 3.0], dtype=torch.float64).expand(frames, 3)
+
+    def inputs(local: torch.Tensor) -> np.ndarray:
+        return (body_points(local, bones)[:, list(INPUT_INDICES)] + root_pos[:, None]).numpy()
+
+    local = torch.as_tensor(jittered)
+    state = {"local": local, "bones": bones, "root_rot": root_rot, "root_pos": root_pos, "inputs": torch.as_tensor(inputs(local))}
+    problem = SimpleNamespace(point_tie=torch.eye(3, dtype=torch.float64).expand(frames, len(INPUT_INDICES), 3, 3) / 0.01**2, fps=30.0)
+    out = inputs(_smoothed_output(state, problem, RefineOptions()))
+    truth, before = inputs(torch.as_tensor(smooth)), inputs(local)
+    limbs = [INPUT_JOINT_NAMES.index(f"{side}_{joint}") for side in ("left", "right") for joint in ("elbow", "wrist", "knee", "ankle")]
+    error = lambda points: float(np.linalg.norm(points[:, limbs] - truth[:, limbs], axis=-1).mean())  # noqa: E731
+    accel = lambda points: float(np.linalg.norm(np.diff(points[:, limbs], n=2, axis=0), axis=-1).mean())  # noqa: E731
+    assert error(out) < 0.6 * error(before)
+    assert accel(out) < 0.3 * accel(before)
+    assert _smoothed_output(state, problem, RefineOptions(output_acceleration_sigma=0.0)) is local
 
 
 def test_a_static_rig_comes_out_static() -> None:
@@ -368,6 +400,8 @@ def test_refine_options_are_checked() -> None:
 
     with pytest.raises(InputError, match="principal point"):
         RefineOptions(principal_sigma=-0.01)
+    with pytest.raises(InputError, match="output acceleration"):
+        RefineOptions(output_acceleration_sigma=-1.0)
     with pytest.raises(InputError):
         RefineOptions(rig="wobbly")
     with pytest.raises(InputError):
