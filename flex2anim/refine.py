@@ -143,7 +143,7 @@ class RefineOptions:
     bone_sigma: float = 0.15
     acceleration_sigma: float = 6.0
     point_acceleration_sigma: float = 6.0
-    output_acceleration_sigma: float = 12.0
+    output_acceleration_sigma: float = 8.0
     camera_acceleration_sigma: float = 6.0
     contact_sigma: float = 0.1
     point_sigma: float = 0.005
