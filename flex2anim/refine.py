@@ -86,9 +86,10 @@ class RefineOptions:
         focal_fixed: focal lengths are held at their initial value (the user gave them).
         focal_prior_sigma: spread of the focal prior, in log units.
         principal_sigma: spread of each view's principal point around the image centre, image units
-            (0.01 = ~19 px at 1920); 0 holds them at the centre. They are estimated with the first
-            static calibration, with :data:`MIN_PRINCIPAL_VIEWS` views or more, and kept for the
-            views that stay static (a static fit of a moving view would take its motion for an offset).
+            (0.01 = ~19 px at 1920); 0 holds them at the centre. They are estimated where every view
+            comes out static (a static fit of a moving view would take its motion for an offset, and
+            the other views' with it) and there are :data:`MIN_PRINCIPAL_VIEWS` views or more, by
+            calibrating the rig once more with them.
         noise_px: expected 2D detection noise, in image units of the long side (0.005 = ~10 px at 1920).
         robust_start, robust_end: the Geman-McClure scale at the start and the end of the annealing,
             image units.
@@ -605,6 +606,9 @@ def _measured_contacts(problem: _Problem, options: RefineOptions) -> torch.Tenso
 #: Levenberg-Marquardt schedule of the calibration: robust scales, and steps per scale.
 _BUNDLE_STAGES = 8
 _BUNDLE_STEPS = 4
+#: The static rig's refit with its principal points: stages, from this many times ``robust_end``.
+_PRINCIPAL_STAGES = 2
+_PRINCIPAL_ROBUST_START = 2.0
 #: The same for the joints alone through calibrated cameras (a robust triangulation).
 _TRIANGULATION_STAGES = 3
 _TRIANGULATION_STEPS = 3
@@ -633,12 +637,16 @@ def _bundle_adjusted(problem: _Problem, start: torch.Tensor, options: RefineOpti
         moving=problem.moving.clone(), rate=problem.fps,
         principal=torch.zeros(views, 2, dtype=torch.float64, device=start.device) if principal and free_cameras else None,
     )
+    # A refit with the principal points starts from a calibration: a short schedule at small robust scales.
+    refit = principal and free_cameras
     settings = BundleSettings(
-        noise=options.noise_px, robust_start=options.robust_start, robust_end=options.robust_end,
+        noise=options.noise_px, robust_start=_PRINCIPAL_ROBUST_START * options.robust_end if refit else options.robust_start,
+        robust_end=options.robust_end,
         rigid_sigma=_RIGID_SIGMA, point_sigma=_POINT_SIGMA, bone_sigma=options.bone_sigma,
         focal_sigma=options.focal_prior_sigma, principal_sigma=options.principal_sigma or 1.0,
         camera_acceleration_sigma=options.camera_acceleration_sigma,
-        free_cameras=free_cameras, free_focal=not options.focal_fixed, stages=_BUNDLE_STAGES if free_cameras else _TRIANGULATION_STAGES,
+        free_cameras=free_cameras, free_focal=not options.focal_fixed,
+        stages=_PRINCIPAL_STAGES if refit else _BUNDLE_STAGES if free_cameras else _TRIANGULATION_STAGES,
         iterations=_BUNDLE_STEPS if free_cameras else _TRIANGULATION_STEPS,
     )
     solved = adjust(bundle, settings, deadline)
@@ -964,12 +972,7 @@ def _refine(
         root_rot0, root_pos0 = _initial_world(sub_answer, cam_rot[:, sub], cam_pos[:, sub], weights.mean(-1) * sub_answer.reliable)
         problem = _problem(uv[:, sub], weights, pixel_scale, sub_answer, root_rot0, root_pos0, cam_rot[:, :1],
                            cam_pos[:, :1], focal, np.zeros(views, dtype=bool), fps / stride, device)
-        problem = _calibrated(problem, options, deadline, principal=options.principal_sigma > 0 and views >= MIN_PRINCIPAL_VIEWS)
-        # From here on the observations are centred on the principal points found (a view that turns
-        # out to move goes back to its image centre below).
-        principal = np.zeros((views, 2)) if problem.principal is None else tensor_to_numpy(problem.principal).astype(np.float64)
-        centred_uv = uv
-        uv = centred_uv - principal[:, None, None]
+        problem = _calibrated(problem, options, deadline)
         # Further starts, each kept when it explains the 2D better: from the 2D alone (essential
         # matrices; the network's relative cameras can be far off: a view it reads back to front, wide
         # baselines), and from the cameras the caller gave. The 2D's start is skipped where the
@@ -1003,11 +1006,7 @@ def _refine(
         def adopt(index: int) -> tuple[str | None, _Problem, np.ndarray, NetworkAnswer]:
             """Start ``index``'s static cameras into ``cam_rot``, ``cam_pos``: its label, calibration,
             focal lengths and answer (with its bone lengths)."""
-            label, calibration = candidates[index]
-            cam_rot[:] = tensor_to_numpy(calibration.cam_rot0)
-            cam_pos[:] = tensor_to_numpy(calibration.cam_pos0)
-            bones = tensor_to_numpy(calibration.bones0)
-            return label, calibration, tensor_to_numpy(calibration.focal0), replace(network, bone_lengths=bones)
+            return _adopted(candidates[index][1], cam_rot, cam_pos, network, candidates[index][0])
 
         chosen, problem, focal, answer = adopt(0)
         decided, why, probed = np.zeros(views, dtype=bool), (), None
@@ -1022,10 +1021,14 @@ def _refine(
         if chosen is not None:
             notes += (f"cameras: the start from {chosen} fitted better than the network's",)
         moving |= decided
-        if np.any(principal[moving]):
-            principal[moving] = 0.0
-            uv = centred_uv - principal[:, None, None]
-            probed = None  # its calibration saw the moving views' observations off their image centre
+        principal = np.zeros((views, 2))
+        if not moving.any() and options.principal_sigma > 0 and views >= MIN_PRINCIPAL_VIEWS:
+            # A static rig: its calibration again with the principal points, and the observations
+            # centred on them from here on.
+            problem = _calibrated(problem, options, deadline, recalibrate=True, principal=True)
+            principal = tensor_to_numpy(problem.principal).astype(np.float64)
+            uv = uv - principal[:, None, None]
+            chosen, problem, focal, answer = _adopted(problem, cam_rot, cam_pos, network, chosen)
         notes += why
         rigs = tuple("moving" if m else "static" for m in moving)
         fixed = not moving.any()
@@ -1103,6 +1106,15 @@ def _refine(
         out["cam_pos"], focal, principal, rigs, refined_px, raw_px, tuple(flagged), out["contacts"].astype(np.float32),
         True, seconds, notes,
     )
+
+
+def _adopted(calibration: _Problem, cam_rot: np.ndarray, cam_pos: np.ndarray, network: NetworkAnswer,
+             label: str | None) -> tuple[str | None, _Problem, np.ndarray, NetworkAnswer]:
+    """A static calibration's cameras written into ``(K, T, ...)`` ``cam_rot``, ``cam_pos``; returns
+    ``(label, calibration, its focal lengths, the network's answer with its bone lengths)``."""
+    cam_rot[:] = tensor_to_numpy(calibration.cam_rot0)
+    cam_pos[:] = tensor_to_numpy(calibration.cam_pos0)
+    return label, calibration, tensor_to_numpy(calibration.focal0), replace(network, bone_lengths=tensor_to_numpy(calibration.bones0))
 
 
 def _epipolar_cameras(uv: np.ndarray, confidence: np.ndarray, focal: np.ndarray, reference: int, bones: np.ndarray,
