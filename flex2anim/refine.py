@@ -9,8 +9,8 @@ bundle adjustment in which the person is the calibration object:
   set per clip; the calibration stage holds the measured bones' length-weighted mean: absolute
   scale is not observable without calibration, so the network's body size is kept); the world root
   trajectory (rotation, position); per view a camera (world-from-camera rotation and centre; one
-  pose for a *static* view, one per frame for a *moving* view) and a focal length in image units
-  (fixed when given).  Rotations are parametrised as
+  pose for a *static* view, one per frame for a *moving* view), a focal length in image units
+  (fixed when given) and, where every view is static, a principal point.  Rotations are parametrised as
   axis-angle corrections ``R = R_0 exp([delta])`` of their initial values.
 * **Objective** (a MAP estimate; every term is a squared error divided by its expected spread,
   but for the joints' accelerations, which have a Cauchy penalty so that a real swing is not
@@ -27,8 +27,10 @@ bundle adjustment in which the person is the calibration object:
   two starts — the network's relative cameras, and the essential matrices of the 2D alone
   (:mod:`flex2anim.epipolar`) — keeping the one that explains the 2D better (where views may move,
   with them moving, on a probe window); the joints are smoothed in time; ``auto`` views are let move
-  where per-frame cameras explain them clearly better on the probe window; then the body (rotations,
-  bones, root) is fitted through the calibrated cameras by Adam.
+  where per-frame cameras explain them clearly better on the probe window; a static rig is refitted
+  with its principal points; then the body (rotations, bones, root) is fitted through the calibrated
+  cameras by Adam, and its joints are smoothed in time once more (the body fit's own 2D term lets
+  the noise back in).
 * **Robustness**: the robust scale is annealed from large to small (graduated non-convexity); a view
   whose residual stays far above the others' is flagged and down-weighted; the result is kept only if
   it explains the 2D better than the network's own answer and its body faces the cameras roughly as
