@@ -169,7 +169,8 @@ def test_off_centre_principal_points_are_estimated_and_bring_the_cameras_closer(
 
 def test_the_output_smoother_takes_the_jitter_out_of_the_fitted_joints() -> None:
     """A slow arm swing with every joint jittered by ~2 degrees per frame: the output smoother brings
-    the limbs' joints nearer the smooth motion, with under a third of the accelerations; off, it changes nothing."""
+    the limbs' joints nearer the smooth motion, with under a third of the accelerations, a planted foot
+    stays nearer where it was fitted (its knee is still smoothed); off, it changes nothing."""
     from flex2anim.skeleton import DEFAULT_BONE_LENGTHS, JOINT_NAMES
 
     frames = 60
@@ -187,7 +188,8 @@ def test_the_output_smoother_takes_the_jitter_out_of_the_fitted_joints() -> None
 
     local = torch.as_tensor(jittered)
     state = {"local": local, "bones": bones, "root_rot": root_rot, "root_pos": root_pos, "inputs": torch.as_tensor(inputs(local))}
-    problem = SimpleNamespace(point_tie=torch.eye(3, dtype=torch.float64).expand(frames, len(INPUT_INDICES), 3, 3) / 0.01**2, fps=30.0)
+    problem = SimpleNamespace(point_tie=torch.eye(3, dtype=torch.float64).expand(frames, len(INPUT_INDICES), 3, 3) / 0.01**2, fps=30.0,
+                              moving=torch.zeros(1, dtype=torch.bool), contacts=torch.zeros(frames, 2, dtype=torch.float64))
     out = inputs(_smoothed_output(state, problem, RefineOptions()))
     truth, before = inputs(torch.as_tensor(smooth)), inputs(local)
     limbs = [INPUT_JOINT_NAMES.index(f"{side}_{joint}") for side in ("left", "right") for joint in ("elbow", "wrist", "knee", "ankle")]
@@ -196,6 +198,11 @@ def test_the_output_smoother_takes_the_jitter_out_of_the_fitted_joints() -> None
     assert error(out) < 0.6 * error(before)
     assert accel(out) < 0.3 * accel(before)
     assert _smoothed_output(state, problem, RefineOptions(output_acceleration_sigma=0.0)) is local
+    # A planted foot (the left, in contact throughout) keeps the body fit's placement.
+    planted = SimpleNamespace(**{**vars(problem), "contacts": torch.tensor([[1.0, 0.0]], dtype=torch.float64).expand(frames, 2)})
+    feet = [INPUT_JOINT_NAMES.index(n) for n in ("left_ankle", "left_big_toe")]
+    moved = lambda points: float(np.linalg.norm(points[:, feet] - before[:, feet], axis=-1).mean())  # noqa: E731
+    assert moved(inputs(_smoothed_output(state, planted, RefineOptions()))) < 0.8 * moved(out)  # the knee is smoothed
 
 
 def test_a_static_rig_comes_out_static() -> None:
