@@ -2,8 +2,9 @@
 
 The unknowns are free 3D points per frame (a person's joints), one pinhole camera per view
 (world-from-camera rotation and centre: one pose for the clip if the view is *static*, one per frame
-if it is *moving*; a focal length in image units and optionally a principal point for the clip) and the lengths of a few rigid bones
-shared by all frames (each a pair of points one bone apart).  The objective, a sum of squared normalised errors:
+if it is *moving*; a focal length in image units and optionally a principal point for the clip) and
+the lengths of a few rigid bones shared by all frames (each a pair of points one bone apart).  The
+objective, a sum of squared normalised errors:
 
 * confidence-weighted Geman-McClure reprojection error of every point in every view (image units,
   perspective projection :func:`flex2anim.camera.project`), the robust scale annealed from large to
@@ -14,9 +15,10 @@ shared by all frames (each a pair of points one bone apart).  The objective, a s
   scale is not observable, and a short bone cannot shrink to let the long ones grow), the focal
   lengths' log ratios to their start, the principal points' offsets from the image centre (where
   they are estimated: a camera's image is seldom centred on its axis to better than about 1 % of
-  its long side, and an offset the fit cannot take turns the camera instead), and for a moving view small accelerations of its rotation
-  (the change of ``log(R_t^T R_{t+1})`` from frame to frame: a steady pan costs nothing) and centre.  (A
-  zooming camera is fitted as one moving closer: the root-relative body it sees is the same.)
+  its long side, and an offset the fit cannot take turns the camera instead), and for a moving view
+  small accelerations of its rotation (the change of ``log(R_t^T R_{t+1})`` from frame to frame: a
+  steady pan costs nothing) and centre.  (A zooming camera is fitted as one moving closer: the
+  root-relative body it sees is the same.)
 
 No residual couples two frames' points, so the normal equations have one dense ``3N x 3N`` block
 per frame; the points are eliminated with the Schur complement (Triggs et al., "Bundle adjustment,

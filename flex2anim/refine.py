@@ -531,8 +531,9 @@ def _calibrated(problem: _Problem, options: RefineOptions, deadline: float | Non
     from an earlier calibration (on other frames, or static where a view moves), so the joints start
     from their triangulation through them rather than from the network's body.  Solved by
     Levenberg-Marquardt (:mod:`flex2anim.bundle`; a moving view has a pose per frame, smooth in time).
-    With ``principal`` each view's principal point is estimated too, and the returned problem's
-    observations are re-centred on it (its ``principal``).
+    With ``principal`` (a refit of an earlier calibration, with ``recalibrate``: a short schedule at
+    small robust scales, :data:`_PRINCIPAL_STAGES`) each view's principal point is estimated too, and
+    the returned problem's observations are re-centred on it (its ``principal``).
     """
     with torch.no_grad():
         body = body_points(problem.local0, problem.bones0)
@@ -645,6 +646,7 @@ def _bundle_adjusted(problem: _Problem, start: torch.Tensor, options: RefineOpti
         noise=options.noise_px, robust_start=_PRINCIPAL_ROBUST_START * options.robust_end if refit else options.robust_start,
         robust_end=options.robust_end,
         rigid_sigma=_RIGID_SIGMA, point_sigma=_POINT_SIGMA, bone_sigma=options.bone_sigma,
+        # (The principal points' spread counts only where they are estimated; the settings want it positive.)
         focal_sigma=options.focal_prior_sigma, principal_sigma=options.principal_sigma or 1.0,
         camera_acceleration_sigma=options.camera_acceleration_sigma,
         free_cameras=free_cameras, free_focal=not options.focal_fixed,
