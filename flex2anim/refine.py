@@ -1521,7 +1521,7 @@ def _fit_body(problem: _Problem, options: RefineOptions, deadline: float | None,
     with torch.no_grad():
         state = _state(params, problem)
         squared = tensor_to_numpy(_reprojection(state, problem))
-        state["local"] = _smoothed_output(state, problem, options)
+        state["local"], state["root_rot"], state["root_pos"] = _smoothed_output(state, problem, options)
         cam_rot_out = tensor_to_numpy(state["cam_rot"])
         cam_pos_out = tensor_to_numpy(state["cam_pos"])
         root_rot = tensor_to_numpy(state["root_rot"])
@@ -1537,14 +1537,19 @@ def _fit_body(problem: _Problem, options: RefineOptions, deadline: float | None,
     }
 
 
+#: The input joints rigid with the root (their root-frame places depend on the bone lengths alone):
+#: the hips, both hip joints and the spine's base, not on one line; indices into ``INPUT_POINTS``.
+_ROOT_RIGID: tuple[int, ...] = tuple(INPUT_POINTS.index(n) for n in ("Hips", "RightUpLeg", "LeftUpLeg", "Spine"))
 #: Spread of a fitted joint around itself in the output smoother where the views tell nothing of it, metres.
 _OUTPUT_KEEP_SIGMA = 0.05
 #: ... and of a foot's ankle and big toe, times the foot's contact probability, metres (static rigs).
 _OUTPUT_CONTACT_SIGMA = 0.005
 
 
-def _smoothed_output(state: dict[str, torch.Tensor], problem: _Problem, options: RefineOptions) -> torch.Tensor:
-    """``(T, J, 3, 3)`` the body fit's local rotations with its input joints smoothed in time.
+def _smoothed_output(state: dict[str, torch.Tensor], problem: _Problem,
+                     options: RefineOptions) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(local (T, J, 3, 3), root rotation (T, 3, 3), root position (T, 3))``: the body fit's answer
+    with its input joints smoothed in time.
 
     The body fit reads the 2D again beside its tie to the calibration stage's smoothed joints, and
     lets their noise back in: on noisy 2D a Gaussian filter of its joints lowered both the joint and
@@ -1553,13 +1558,15 @@ def _smoothed_output(state: dict[str, torch.Tensor], problem: _Problem, options:
     (:func:`_point_tie`; at least ``1 / _OUTPUT_KEEP_SIGMA^2`` in every direction; a static rig's
     planted feet ``contact / _OUTPUT_CONTACT_SIGMA^2`` more, so the smoother does not undo the body
     fit's no-slide prior: foot skate 0.28 -> 0.26 cm/frame on noisy static samples) against
-    accelerations of spread ``options.output_acceleration_sigma``, and the limbs are swung onto the
-    smoothed joints (:func:`_swing_to_points`; twists, root and bones kept). Unchanged when it is 0,
-    the window has fewer than 3 frames or no tie.
+    accelerations of spread ``options.output_acceleration_sigma``. The root follows the smoothed
+    joints rigid with it (:data:`_ROOT_RIGID`, Kabsch): kept, its rotation's jitter turned the whole
+    body in the camera frames (acceleration error 3.02 -> 2.58 mm/frame^2 noisy static, 3.87 -> 3.25
+    noisy moving, seed 0). Then the limbs are swung onto the smoothed joints (:func:`_swing_to_points`;
+    twists and bones kept). Unchanged when the spread is 0, the window has fewer than 3 frames or no tie.
     """
-    local = state["local"]
+    local, root_rot, root_pos = state["local"], state["root_rot"], state["root_pos"]
     if options.output_acceleration_sigma <= 0 or problem.point_tie is None or local.shape[0] < 3:
-        return local
+        return local, root_rot, root_pos
     inputs = tensor_to_numpy(state["inputs"]).astype(np.float64)
     hold = tensor_to_numpy(problem.point_tie).astype(np.float64) + np.eye(3) / _OUTPUT_KEEP_SIGMA**2
     if not bool(problem.moving.any()):
@@ -1569,7 +1576,10 @@ def _smoothed_output(state: dict[str, torch.Tensor], problem: _Problem, options:
             hold[:, list(joints)] += contacts[:, foot, None, None, None] * np.eye(3) / _OUTPUT_CONTACT_SIGMA**2
     smoothed = smooth_points(inputs, hold, problem.fps, options.output_acceleration_sigma)
     targets = torch.as_tensor(smoothed, dtype=local.dtype, device=local.device)
-    return _swing_to_points(local, state["bones"], state["root_rot"], state["root_pos"], targets)
+    rigid = targets[:, list(_ROOT_RIGID)]
+    body = body_points(local, state["bones"])[:, [INPUT_INDICES[i] for i in _ROOT_RIGID]]
+    root_rot, root_pos = _align_bodies(body, rigid, torch.ones(rigid.shape[:2], dtype=rigid.dtype, device=rigid.device))
+    return _swing_to_points(local, state["bones"], root_rot, root_pos, targets), root_rot, root_pos
 
 
 #: Least per-view noise the body fit assumes, as a share of ``noise_px`` (exact 2D is not weighed infinitely).

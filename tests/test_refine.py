@@ -168,9 +168,10 @@ def test_off_centre_principal_points_are_estimated_and_bring_the_cameras_closer(
 
 
 def test_the_output_smoother_takes_the_jitter_out_of_the_fitted_joints() -> None:
-    """A slow arm swing with every joint jittered by ~2 degrees per frame: the output smoother brings
-    the limbs' joints nearer the smooth motion, with under a third of the accelerations, a planted foot
-    stays nearer where it was fitted (its knee is still smoothed); off, it changes nothing."""
+    """A slow arm swing with every joint and the root jittered by ~2 degrees per frame: the output
+    smoother brings the limbs' joints nearer the smooth motion, with under a third of the accelerations,
+    the root turns with under half its angular accelerations, a planted foot stays nearer where it was
+    fitted (its knee is still smoothed); off, it changes nothing."""
     from flex2anim.skeleton import DEFAULT_BONE_LENGTHS, JOINT_NAMES
 
     frames = 60
@@ -180,29 +181,37 @@ def test_the_output_smoother_takes_the_jitter_out_of_the_fitted_joints() -> None
     smooth[:, JOINT_NAMES.index("LeftArm")] = Rotation.from_rotvec(swing[:, None] * [0.0, 0.0, 1.0]).as_matrix()
     jittered = smooth @ Rotation.from_rotvec(rng.normal(0, 0.035, (frames * len(JOINT_NAMES), 3))).as_matrix().reshape(smooth.shape)
     bones = torch.as_tensor(DEFAULT_BONE_LENGTHS, dtype=torch.float64)
-    root_rot = torch.eye(3, dtype=torch.float64).expand(frames, 3, 3)
+    root_rot = torch.as_tensor(Rotation.from_rotvec(rng.normal(0, 0.035, (frames, 3))).as_matrix())
     root_pos = torch.tensor([0.0, 0.0, 3.0], dtype=torch.float64).expand(frames, 3)
 
-    def inputs(local: torch.Tensor) -> np.ndarray:
-        return (body_points(local, bones)[:, list(INPUT_INDICES)] + root_pos[:, None]).numpy()
+    def inputs(local: torch.Tensor, rot: torch.Tensor = root_rot, pos: torch.Tensor = root_pos) -> np.ndarray:
+        return (body_points(local, bones)[:, list(INPUT_INDICES)] @ rot.transpose(-1, -2) + pos[:, None]).numpy()
+
+    def root_accel(rot: torch.Tensor) -> float:
+        turns = Rotation.from_matrix(rot[1:].numpy()) * Rotation.from_matrix(rot[:-1].numpy()).inv()
+        return float(np.linalg.norm(np.diff(turns.as_rotvec(), axis=0), axis=-1).mean())
 
     local = torch.as_tensor(jittered)
     state = {"local": local, "bones": bones, "root_rot": root_rot, "root_pos": root_pos, "inputs": torch.as_tensor(inputs(local))}
     problem = SimpleNamespace(point_tie=torch.eye(3, dtype=torch.float64).expand(frames, len(INPUT_INDICES), 3, 3) / 0.01**2, fps=30.0,
                               moving=torch.zeros(1, dtype=torch.bool), contacts=torch.zeros(frames, 2, dtype=torch.float64))
-    out = inputs(_smoothed_output(state, problem, RefineOptions()))
-    truth, before = inputs(torch.as_tensor(smooth)), inputs(local)
+    smoothed = _smoothed_output(state, problem, RefineOptions())
+    out = inputs(*smoothed)
+    truth, before = inputs(torch.as_tensor(smooth), torch.eye(3, dtype=torch.float64).expand(frames, 3, 3)), inputs(local)
     limbs = [INPUT_JOINT_NAMES.index(f"{side}_{joint}") for side in ("left", "right") for joint in ("elbow", "wrist", "knee", "ankle")]
     error = lambda points: float(np.linalg.norm(points[:, limbs] - truth[:, limbs], axis=-1).mean())  # noqa: E731
     accel = lambda points: float(np.linalg.norm(np.diff(points[:, limbs], n=2, axis=0), axis=-1).mean())  # noqa: E731
     assert error(out) < 0.6 * error(before)
     assert accel(out) < 0.3 * accel(before)
-    assert _smoothed_output(state, problem, RefineOptions(output_acceleration_sigma=0.0)) is local
+    assert root_accel(smoothed[1]) < 0.5 * root_accel(root_rot)
+    assert float((smoothed[2] - root_pos).norm(dim=-1).max()) < 0.01  # the root stays put
+    assert all(a is b for a, b in zip(_smoothed_output(state, problem, RefineOptions(output_acceleration_sigma=0.0)),
+                                      (local, root_rot, root_pos)))
     # A planted foot (the left, in contact throughout) keeps the body fit's placement.
     planted = SimpleNamespace(**{**vars(problem), "contacts": torch.tensor([[1.0, 0.0]], dtype=torch.float64).expand(frames, 2)})
     feet = [INPUT_JOINT_NAMES.index(n) for n in ("left_ankle", "left_big_toe")]
     moved = lambda points: float(np.linalg.norm(points[:, feet] - before[:, feet], axis=-1).mean())  # noqa: E731
-    assert moved(inputs(_smoothed_output(state, planted, RefineOptions()))) < 0.8 * moved(out)  # the knee is smoothed
+    assert moved(inputs(*_smoothed_output(state, planted, RefineOptions()))) < 0.8 * moved(out)  # the knee is smoothed
 
 
 def test_a_static_rig_comes_out_static() -> None:
