@@ -777,19 +777,20 @@ _SWINGS: tuple[tuple[int, int], ...] = tuple(
 
 
 def _swing_to_points(local: torch.Tensor, bones: torch.Tensor, root_rot: torch.Tensor, root_pos: torch.Tensor,
-                     points: torch.Tensor) -> torch.Tensor:
-    """The network's local rotations with each joint of :data:`_SWINGS` swung by the smallest rotation
+                     points: torch.Tensor, swings: tuple[tuple[int, int], ...] = _SWINGS) -> torch.Tensor:
+    """The network's local rotations with each joint of ``swings`` swung by the smallest rotation
     that points it at its target among ``(T, N, 3)`` world input points (twist kept).
 
     Args:
         local: ``(T, J, 3, 3)``; bones: ``(NUM_BONES,)``; root_rot, root_pos: ``(T, 3, 3)``, ``(T, 3)``
-            the world root; points: ``(T, N, 3)`` input joints in the world.
+            the world root; points: ``(T, N, 3)`` input joints in the world; swings: ``(joint, point)``
+            pairs, parent-first.
     """
     network = local
     local = torch.cat([root_rot[:, None], local[:, 1:]], dim=1)
     offsets = bone_lengths_to_offsets(bones)
     targets = {point: i for i, point in enumerate(INPUT_INDICES)}
-    for joint, target in _SWINGS:
+    for joint, target in swings:
         joints, global_rot = forward_kinematics(local, offsets[:NUM_JOINTS], PARENTS, root_pos)
         ends = end_site_positions(joints, global_rot, END_SITE_PARENTS, offsets[NUM_JOINTS:])
         position = torch.cat([joints + 0.0, ends], dim=1)
@@ -1537,6 +1538,11 @@ def _fit_body(problem: _Problem, options: RefineOptions, deadline: float | None,
     }
 
 
+#: The output smoother's swings: :data:`_SWINGS` and the head at its top. Its targets are the body
+#: fit's own joints smoothed, not a triangulation, so a head top one view alone sees is safe to follow
+#: (unswung, its jitter stayed: acceleration error 2.58 -> 2.51 noisy static, 3.25 -> 3.15 noisy moving, seed 0;
+#: the feet at their toes too raised the toe error, 58.3 -> 58.5 and 82.1 -> 82.7 mm).
+_OUTPUT_SWINGS: tuple[tuple[int, int], ...] = _SWINGS + ((JOINT_NAMES.index("Head"), POINT_NAMES.index("HeadTop")),)
 #: The input joints rigid with the root (their root-frame places depend on the bone lengths alone):
 #: the hips, both hip joints and the spine's base, not on one line; indices into ``INPUT_POINTS``.
 _ROOT_RIGID: tuple[int, ...] = tuple(INPUT_POINTS.index(n) for n in ("Hips", "RightUpLeg", "LeftUpLeg", "Spine"))
@@ -1561,8 +1567,8 @@ def _smoothed_output(state: dict[str, torch.Tensor], problem: _Problem,
     accelerations of spread ``options.output_acceleration_sigma``. The root follows the smoothed
     joints rigid with it (:data:`_ROOT_RIGID`, Kabsch): kept, its rotation's jitter turned the whole
     body in the camera frames (acceleration error 3.02 -> 2.58 mm/frame^2 noisy static, 3.87 -> 3.25
-    noisy moving, seed 0). Then the limbs are swung onto the smoothed joints (:func:`_swing_to_points`;
-    twists and bones kept). Unchanged when the spread is 0, the window has fewer than 3 frames or no tie.
+    noisy moving, seed 0). Then the limbs and the head are swung onto the smoothed joints
+    (:func:`_swing_to_points`, :data:`_OUTPUT_SWINGS`; twists and bones kept). Unchanged when the spread is 0, the window has fewer than 3 frames or no tie.
     """
     local, root_rot, root_pos = state["local"], state["root_rot"], state["root_pos"]
     if options.output_acceleration_sigma <= 0 or problem.point_tie is None or local.shape[0] < 3:
@@ -1579,7 +1585,7 @@ def _smoothed_output(state: dict[str, torch.Tensor], problem: _Problem,
     rigid = targets[:, list(_ROOT_RIGID)]
     body = body_points(local, state["bones"])[:, [INPUT_INDICES[i] for i in _ROOT_RIGID]]
     root_rot, root_pos = _align_bodies(body, rigid, torch.ones(rigid.shape[:2], dtype=rigid.dtype, device=rigid.device))
-    return _swing_to_points(local, state["bones"], root_rot, root_pos, targets), root_rot, root_pos
+    return _swing_to_points(local, state["bones"], root_rot, root_pos, targets, _OUTPUT_SWINGS), root_rot, root_pos
 
 
 #: Least per-view noise the body fit assumes, as a share of ``noise_px`` (exact 2D is not weighed infinitely).

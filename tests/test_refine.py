@@ -170,7 +170,7 @@ def test_off_centre_principal_points_are_estimated_and_bring_the_cameras_closer(
 def test_the_output_smoother_takes_the_jitter_out_of_the_fitted_joints() -> None:
     """A slow arm swing with every joint and the root jittered by ~2 degrees per frame: the output
     smoother brings the limbs' joints nearer the smooth motion, with under a third of the accelerations,
-    the root turns with under half its angular accelerations, a planted foot stays nearer where it was
+    the root turns with under half its angular accelerations, the head top is smoothed too, a planted foot stays nearer where it was
     fitted (its knee is still smoothed); off, it changes nothing."""
     from flex2anim.skeleton import DEFAULT_BONE_LENGTHS, JOINT_NAMES
 
@@ -203,6 +203,9 @@ def test_the_output_smoother_takes_the_jitter_out_of_the_fitted_joints() -> None
     accel = lambda points: float(np.linalg.norm(np.diff(points[:, limbs], n=2, axis=0), axis=-1).mean())  # noqa: E731
     assert error(out) < 0.6 * error(before)
     assert accel(out) < 0.3 * accel(before)
+    top = INPUT_JOINT_NAMES.index("head_top")
+    top_accel = lambda points: float(np.linalg.norm(np.diff(points[:, top], n=2, axis=0), axis=-1).mean())  # noqa: E731
+    assert top_accel(out) < 0.13 * top_accel(before)  # 0.10 (0.15 with the head unswung)
     assert root_accel(smoothed[1]) < 0.5 * root_accel(root_rot)
     assert float((smoothed[2] - root_pos).norm(dim=-1).max()) < 0.01  # the root stays put
     assert all(a is b for a, b in zip(_smoothed_output(state, problem, RefineOptions(output_acceleration_sigma=0.0)),
