@@ -4,7 +4,7 @@ samples, scored as `flex2anim eval` scores it, for tuning :class:`flex2anim.refi
 
 Without ``--set`` it reproduces the page's row (the last digit can differ with the number of torch
 threads: ``--threads 1`` gives 42.24 mm where the page's noisy static 4-view row has 42.3); ``--per-sample`` adds
-one line per sample (the clip, MPJPE, PA-MPJPE, N-MPJPE, acceleration, contact F1, camera rotation
+one line per sample (the clip, MPJPE, PA-MPJPE, N-MPJPE, acceleration, foot skate, contact F1, camera rotation
 and focal errors, the toes' mean error (``toes``, mm: MPJPE has no toes), and its worst joint error in
 any frame); the ``all`` line has the toes' mean too. ``--no-zoom`` and ``--centred-principal-points`` change the samples instead (exactly,
 through their 2D): cameras that keep their first frame's focal length, and principal points at the
@@ -33,7 +33,7 @@ from flex2anim.model import load_model
 from flex2anim.refine import RefineOptions
 from flex2anim.skeleton import POINT_NAMES
 
-COLUMNS = ("mpjpe", "pa_mpjpe", "n_mpjpe", "accel", "contact_f1", "cam_rot", "focal")
+COLUMNS = ("mpjpe", "pa_mpjpe", "n_mpjpe", "accel", "skate", "contact_f1", "cam_rot", "focal")
 
 
 def parse_settings(items: list[str]) -> dict[str, float | int | bool | str]:

@@ -1538,11 +1538,16 @@ def _fit_body(problem: _Problem, options: RefineOptions, deadline: float | None,
     }
 
 
-#: The output smoother's swings: :data:`_SWINGS` and the head at its top. Its targets are the body
-#: fit's own joints smoothed, not a triangulation, so a head top one view alone sees is safe to follow
-#: (unswung, its jitter stayed: acceleration error 2.58 -> 2.51 noisy static, 3.25 -> 3.15 noisy moving, seed 0;
-#: the feet at their toes too raised the toe error, 58.3 -> 58.5 and 82.1 -> 82.7 mm).
-_OUTPUT_SWINGS: tuple[tuple[int, int], ...] = _SWINGS + ((JOINT_NAMES.index("Head"), POINT_NAMES.index("HeadTop")),)
+#: The output smoother's swings: :data:`_SWINGS`, the head at its top and the feet at their big toes.
+#: Its targets are the body fit's own joints smoothed, not a triangulation, so points one view alone
+#: sees are safe to follow. Unswung, the head top kept its jitter (acceleration error 2.58 -> 2.51 noisy
+#: static, 3.25 -> 3.15 noisy moving, seed 0), and a planted toe turned about its ankle with every change
+#: the smoother made above it (foot skate 0.28 -> 0.24 and 0.31 -> 0.26 cm/frame, noisy static seeds 0, 1;
+#: toe error +0.2 and 0.0 mm).
+_OUTPUT_SWINGS: tuple[tuple[int, int], ...] = _SWINGS + tuple(
+    (JOINT_NAMES.index(joint), POINT_NAMES.index(target))
+    for joint, target in (("Head", "HeadTop"), ("LeftFoot", "LeftToeEnd"), ("RightFoot", "RightToeEnd"))
+)
 #: The input joints rigid with the root (their root-frame places depend on the bone lengths alone):
 #: the hips, both hip joints and the spine's base, not on one line; indices into ``INPUT_POINTS``.
 _ROOT_RIGID: tuple[int, ...] = tuple(INPUT_POINTS.index(n) for n in ("Hips", "RightUpLeg", "LeftUpLeg", "Spine"))
@@ -1567,8 +1572,9 @@ def _smoothed_output(state: dict[str, torch.Tensor], problem: _Problem,
     accelerations of spread ``options.output_acceleration_sigma``. The root follows the smoothed
     joints rigid with it (:data:`_ROOT_RIGID`, Kabsch): kept, its rotation's jitter turned the whole
     body in the camera frames (acceleration error 3.02 -> 2.58 mm/frame^2 noisy static, 3.87 -> 3.25
-    noisy moving, seed 0). Then the limbs and the head are swung onto the smoothed joints
-    (:func:`_swing_to_points`, :data:`_OUTPUT_SWINGS`; twists and bones kept). Unchanged when the spread is 0, the window has fewer than 3 frames or no tie.
+    noisy moving, seed 0). Then the limbs, the head and the feet are swung onto the smoothed joints
+    (:func:`_swing_to_points`, :data:`_OUTPUT_SWINGS`; twists and bones kept). Unchanged when the
+    spread is 0, the window has fewer than 3 frames or no tie.
     """
     local, root_rot, root_pos = state["local"], state["root_rot"], state["root_pos"]
     if options.output_acceleration_sigma <= 0 or problem.point_tie is None or local.shape[0] < 3:

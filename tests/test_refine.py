@@ -170,8 +170,9 @@ def test_off_centre_principal_points_are_estimated_and_bring_the_cameras_closer(
 def test_the_output_smoother_takes_the_jitter_out_of_the_fitted_joints() -> None:
     """A slow arm swing with every joint and the root jittered by ~2 degrees per frame: the output
     smoother brings the limbs' joints nearer the smooth motion, with under a third of the accelerations,
-    the root turns with under half its angular accelerations, the head top is smoothed too, a planted foot stays nearer where it was
-    fitted (its knee is still smoothed); off, it changes nothing."""
+    the root turns with under half its angular accelerations, the head top is smoothed too, a planted
+    foot stays nearer where it was fitted (its knee is still smoothed), smooth fitted joints over
+    jittering rotations come out where they were, head top and toes included; off, it changes nothing."""
     from flex2anim.skeleton import DEFAULT_BONE_LENGTHS, JOINT_NAMES
 
     frames = 60
@@ -214,7 +215,13 @@ def test_the_output_smoother_takes_the_jitter_out_of_the_fitted_joints() -> None
     planted = SimpleNamespace(**{**vars(problem), "contacts": torch.tensor([[1.0, 0.0]], dtype=torch.float64).expand(frames, 2)})
     feet = [INPUT_JOINT_NAMES.index(n) for n in ("left_ankle", "left_big_toe")]
     moved = lambda points: float(np.linalg.norm(points[:, feet] - before[:, feet], axis=-1).mean())  # noqa: E731
-    assert moved(inputs(*_smoothed_output(state, planted, RefineOptions()))) < 0.8 * moved(out)  # the knee is smoothed
+    held = inputs(*_smoothed_output(state, planted, RefineOptions()))
+    assert moved(held) < 0.8 * moved(out)  # the knee is smoothed
+    # Where the fitted joints are smooth but the rotations under them are not, the output follows the
+    # joints: the head and the feet swung at their ends too (within 2 mm; 29 mm with the feet unswung).
+    steady = {**state, "inputs": torch.as_tensor(truth)}
+    ends = [INPUT_JOINT_NAMES.index(n) for n in ("left_big_toe", "right_big_toe", "head_top")]
+    assert np.linalg.norm(inputs(*_smoothed_output(steady, problem, RefineOptions()))[:, ends] - truth[:, ends], axis=-1).max() < 0.005
 
 
 def test_a_static_rig_comes_out_static() -> None:
