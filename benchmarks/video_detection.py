@@ -24,7 +24,9 @@ its figures).
    model on the OpenPose detections, the network alone and refined; and each detection set
    triangulated with the real calibration (DLT): how close those detections can come with the
    cameras known (the reference is a triangulation of the OpenPose detections, so MediaPipe's own
-   placement of the joints counts against it).
+   placement of the joints counts against it). For MediaPipe also the refined joints scored against
+   the reference as many whole frames earlier as its detections trail OpenPose's (section 4): the
+   reference is in OpenPose's time base.
 
 Usage::
 
@@ -257,6 +259,7 @@ def main() -> None:
     from flex2anim.model.checkpoint import load_flex_model
 
     model = load_flex_model(None, torch.device("cpu"))
+    lag = int(round(float(np.mean(delays, axis=0)[0])))
     calibration = read_calibration(next((demo_folder() / "S00_Calibration").glob("*.toml")))
     trc = read_trc(next(p for p in sorted((TRIAL / "pose-3d").glob("*.trc")) if "filt" not in p.name))
     reference = limb_reference(trc)
@@ -286,6 +289,11 @@ def main() -> None:
         dlt_pa = limb_scores(calibration.to_camera(world[:, LIMB_INPUT]), reference[:frames], calibration)[0]
         print(f"  {label}: network alone {raw_pa:.1f} mm, refined {refined_pa:.1f} mm "
               f"({'kept' if result.refined else 'rejected'}; {frames} frames); DLT with the real calibration {dlt_pa:.1f} mm")
+        if label.startswith("MediaPipe") and lag > 0:
+            # The reference is in OpenPose's time base, which MediaPipe's detections trail (section 4).
+            shifted = limb_scores(refined[:, lag:], reference[:frames - lag], calibration)[0]
+            print(f"    refined, each frame against the reference {lag} frame{'s' if lag > 1 else ''} earlier "
+                  f"(MediaPipe's mean delay {np.mean(delays, axis=0)[0]:.2f} frames, rounded): {shifted:.1f} mm")
 
 
 if __name__ == "__main__":
