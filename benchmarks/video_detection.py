@@ -259,7 +259,8 @@ def main() -> None:
     from flex2anim.model.checkpoint import load_flex_model
 
     model = load_flex_model(None, torch.device("cpu"))
-    lag = int(round(float(np.mean(delays, axis=0)[0])))
+    delay = float(np.mean([d for d, _ in delays]))  # MediaPipe's behind OpenPose's, frames (section 4)
+    lag = int(round(delay))
     calibration = read_calibration(next((demo_folder() / "S00_Calibration").glob("*.toml")))
     trc = read_trc(next(p for p in sorted((TRIAL / "pose-3d").glob("*.trc")) if "filt" not in p.name))
     reference = limb_reference(trc)
@@ -293,7 +294,7 @@ def main() -> None:
             # The reference is in OpenPose's time base, which MediaPipe's detections trail (section 4).
             shifted = limb_scores(refined[:, lag:], reference[:frames - lag], calibration)[0]
             print(f"    refined, each frame against the reference {lag} frame{'s' if lag > 1 else ''} earlier "
-                  f"(MediaPipe's mean delay {np.mean(delays, axis=0)[0]:.2f} frames, rounded): {shifted:.1f} mm")
+                  f"(MediaPipe's mean delay {delay:.2f} frames, rounded): {shifted:.1f} mm")
 
 
 if __name__ == "__main__":

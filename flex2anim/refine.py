@@ -1589,7 +1589,8 @@ def _smoothed_output(state: dict[str, torch.Tensor], problem: _Problem,
     smoothed = smooth_points(inputs, hold, problem.fps, options.output_acceleration_sigma)
     targets = torch.as_tensor(smoothed, dtype=local.dtype, device=local.device)
     rigid = targets[:, list(_ROOT_RIGID)]
-    body = body_points(local, state["bones"])[:, [INPUT_INDICES[i] for i in _ROOT_RIGID]]
+    # Rigid with the root: their root-frame places are the same in every frame.
+    body = body_points(local[:1], state["bones"])[:, [INPUT_INDICES[i] for i in _ROOT_RIGID]].expand_as(rigid)
     root_rot, root_pos = _align_bodies(body, rigid, torch.ones(rigid.shape[:2], dtype=rigid.dtype, device=rigid.device))
     return _swing_to_points(local, state["bones"], root_rot, root_pos, targets, _OUTPUT_SWINGS), root_rot, root_pos
 
