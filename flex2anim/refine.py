@@ -107,8 +107,10 @@ class RefineOptions:
         camera_acceleration_sigma: moving cameras' centre acceleration spread, metres / s^2 (rotation:
             the same number in radians / s^2).
         contact_sigma: foot speed spread in contact, metres / s.
-        point_sigma: spread of the fitted body's joints around the calibration stage's, metres, for a
-            joint every view sees with full confidence (less confident ones are held more loosely).
+        point_tie_depth: the fitted body's joints are held to the calibration stage's as far as the
+            expected 2D noise places a point this far (metres) from a camera of focal length 1 (image
+            units): a spread of ``point_tie_depth * noise_px`` metres (10 mm at the defaults) for a joint
+            every view sees with full confidence (less confident ones are held more loosely).
         point_tie_gain: that tie is at most this many times what the views tell of the joint in each
             direction (their information matrix): looser along a direction they hardly see.
         bad_view_ratio: a view whose median residual is this many times the other views' is flagged.
@@ -149,7 +151,7 @@ class RefineOptions:
     output_acceleration_sigma: float = 8.0
     camera_acceleration_sigma: float = 6.0
     contact_sigma: float = 0.1
-    point_sigma: float = 0.005
+    point_tie_depth: float = 2.0
     point_tie_gain: float = 5.0
     bad_view_ratio: float = 3.0
     max_root_deviation_deg: float = 40.0
@@ -171,6 +173,8 @@ class RefineOptions:
             raise InputError(f"refinement time budget must be positive, got {self.time_budget}")
         if not self.output_acceleration_sigma >= 0:
             raise InputError(f"output acceleration spread must not be negative, got {self.output_acceleration_sigma}")
+        if not self.point_tie_depth > 0:
+            raise InputError(f"point tie depth must be positive, got {self.point_tie_depth}")
         if not self.principal_sigma >= 0:
             raise InputError(f"principal point spread must not be negative, got {self.principal_sigma}")
         if self.chunk_frames < 2 * self.overlap_frames + 2:
@@ -732,13 +736,13 @@ def _agreed_points(solved: BundleProblem, options: RefineOptions) -> torch.Tenso
 
 def _point_tie(information: torch.Tensor, weight: torch.Tensor, options: RefineOptions) -> torch.Tensor:
     """``(T, N, 3, 3)`` how strongly the body fit is held to the calibration stage's joints, metres^-2:
-    ``c / point_sigma^2`` (``c`` the joint's mean confidence over the views) in every direction, but
+    ``c / (point_tie_depth * noise_px)^2`` (``c`` the joint's mean confidence over the views) in every direction, but
     at most ``point_tie_gain`` times what the views tell of the joint in that direction (the
     eigenvalues of its ``(T, N, 3, 3)`` view ``information``), so that where the views leave a
     direction open (two cameras facing each other: the depth between them), the network's body
     decides it, not a triangulation there is no evidence for."""
     eigenvalues, vectors = torch.linalg.eigh(information)
-    cap = (weight.mean(0) / options.point_sigma**2)[..., None]
+    cap = (weight.mean(0) / (options.point_tie_depth * options.noise_px) ** 2)[..., None]
     eigenvalues = torch.minimum(eigenvalues.clamp_min(0.0) * options.point_tie_gain, cap)
     return (vectors * eigenvalues[..., None, :]) @ vectors.transpose(-1, -2)
 

@@ -503,7 +503,7 @@ def test_the_tie_to_the_calibrated_joints_is_loose_only_where_the_views_leave_a_
     information = rotation @ torch.diag(torch.tensor([1e9, 1e9, 10.0], dtype=torch.float64)) @ rotation.T
     weight = torch.tensor([[[1.0]], [[0.0]]], dtype=torch.float64)  # (K = 2, T = 1, N = 1)
     tie = _point_tie(information[None, None], weight, options)[0, 0]
-    strength = 0.5 / options.point_sigma**2
+    strength = 0.5 / (options.point_tie_depth * options.noise_px) ** 2
     expected = rotation @ torch.diag(torch.tensor([strength, strength, options.point_tie_gain * 10.0], dtype=torch.float64)) @ rotation.T
     np.testing.assert_allclose(tie.numpy(), expected.numpy(), rtol=1e-6, atol=1e-6 * strength)
 
