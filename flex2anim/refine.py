@@ -103,7 +103,10 @@ class RefineOptions:
         output_acceleration_sigma: joint acceleration spread of the Gaussian smoother the body fit's
             joints go through at the end, metres / s^2 (0: none; see :func:`_smoothed_output`).
         point_acceleration_sigma: joint acceleration spread of the Gaussian smoother of the
-            calibration stage's joints (which the body fit is then drawn to), metres / s^2.
+            calibration stage's joints (which the body fit is then drawn to), metres / s^2, where no
+            view moves.
+        moving_point_acceleration_sigma: the same where a view moves (the joints then carry the
+            jitter of the cameras' per-frame poses as well as the detections').
         camera_acceleration_sigma: moving cameras' centre acceleration spread, metres / s^2 (rotation:
             the same number in radians / s^2).
         contact_sigma: foot speed spread in contact, metres / s.
@@ -147,7 +150,8 @@ class RefineOptions:
     root_rotation_sigma: float = 0.5
     bone_sigma: float = 0.15
     acceleration_sigma: float = 6.0
-    point_acceleration_sigma: float = 6.0
+    point_acceleration_sigma: float = 12.0
+    moving_point_acceleration_sigma: float = 6.0
     output_acceleration_sigma: float = 8.0
     camera_acceleration_sigma: float = 6.0
     contact_sigma: float = 0.1
@@ -175,6 +179,9 @@ class RefineOptions:
             raise InputError(f"output acceleration spread must not be negative, got {self.output_acceleration_sigma}")
         if not self.point_tie_depth > 0:
             raise InputError(f"point tie depth must be positive, got {self.point_tie_depth}")
+        if not min(self.point_acceleration_sigma, self.moving_point_acceleration_sigma) > 0:
+            raise InputError("the calibration stage's joint acceleration spreads must be positive, got "
+                             f"{self.point_acceleration_sigma} and {self.moving_point_acceleration_sigma}")
         if not self.principal_sigma >= 0:
             raise InputError(f"principal point spread must not be negative, got {self.principal_sigma}")
         if self.chunk_frames < 2 * self.overlap_frames + 2:
@@ -665,7 +672,8 @@ def _bundle_adjusted(problem: _Problem, start: torch.Tensor, options: RefineOpti
     weighed = replace(solved, weight=solved.weight * torch.as_tensor(noise_weight, dtype=solved.weight.dtype,
                                                                      device=solved.weight.device)[:, None, None])
     information = point_information(weighed, settings, options.robust_end).cpu().numpy()
-    smoothed = smooth_points(solved.points.cpu().numpy(), information, problem.fps, options.point_acceleration_sigma)
+    spread = options.moving_point_acceleration_sigma if bool(problem.moving.any()) else options.point_acceleration_sigma
+    smoothed = smooth_points(solved.points.cpu().numpy(), information, problem.fps, spread)
     solved = replace(solved, points=torch.as_tensor(smoothed, device=solved.points.device))
     dtype = problem.uv.dtype
     bones = problem.bones0.clone()
@@ -755,10 +763,18 @@ def _projections(cam_rot: torch.Tensor, cam_pos: torch.Tensor, focal: torch.Tens
                                np.zeros((views, poses, 2)))
 
 
+#: A joint's triangulation counts only where two views that see it look at it from directions this
+#: many degrees apart: rays nearer parallel put it anywhere along them (the same video given twice
+#: as two views: rays that meet at 10^11 m), and the network's body is the better start there.
+_START_PARALLAX_DEG = 1.0
+
+
 def _triangulated(problem: _Problem) -> torch.Tensor:
     """``(T, N, 3)`` float64 linear triangulation of the input joints through the problem's
-    cameras (image units: the principal point at 0; NaN where fewer than two views see a joint)."""
-    points = triangulate(tensor_to_numpy(problem.uv), tensor_to_numpy(problem.weight), _projections(problem.cam_rot0, problem.cam_pos0, problem.focal0))
+    cameras (image units: the principal point at 0; NaN where fewer than two views see a joint or
+    their rays meet at less than :data:`_START_PARALLAX_DEG`)."""
+    points = triangulate(tensor_to_numpy(problem.uv), tensor_to_numpy(problem.weight),
+                         _projections(problem.cam_rot0, problem.cam_pos0, problem.focal0), _START_PARALLAX_DEG)
     return torch.as_tensor(points, device=problem.uv.device)
 
 

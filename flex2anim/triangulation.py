@@ -52,15 +52,21 @@ def project(points: np.ndarray, projections: np.ndarray) -> np.ndarray:
     return homogeneous[..., :2] / homogeneous[..., 2:3]
 
 
+def _rays(pixels: np.ndarray, projections: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``((K, ..., 1, 3) camera centres, (K, ..., N, 3) unit viewing rays)`` of ``(K, ..., N, 2)``
+    pixels through ``(K, ..., 1, 3, 4)`` projections."""
+    m = projections[..., :3]
+    centres = -np.linalg.solve(m, projections[..., 3:])[..., 0]
+    homogeneous = np.concatenate([pixels, np.ones(pixels.shape[:-1] + (1,))], axis=-1)
+    rays = np.linalg.solve(m, homogeneous[..., None])[..., 0]
+    return centres, rays / np.linalg.norm(rays, axis=-1, keepdims=True)
+
+
 def _midpoints(pixels: np.ndarray, weights: np.ndarray, projections: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Weighted least-squares points nearest to the viewing rays, and their mean distance to the
     camera centres: ``((..., N, 3), (..., N))``.  Arguments as :func:`triangulate`, ``weights``
     already zero for missing observations."""
-    m = projections[..., :3]
-    centres = -np.linalg.solve(m, projections[..., 3:])[..., 0]  # (K, ..., 1, 3)
-    homogeneous = np.concatenate([pixels, np.ones(pixels.shape[:-1] + (1,))], axis=-1)
-    rays = np.linalg.solve(m, homogeneous[..., None])[..., 0]
-    rays = rays / np.linalg.norm(rays, axis=-1, keepdims=True)
+    centres, rays = _rays(pixels, projections)
     perp = np.eye(3) - rays[..., :, None] * rays[..., None, :]  # (K, ..., N, 3, 3)
     w = weights[..., None, None]
     lhs = (w * perp).sum(0) + 1e-9 * np.eye(3)
@@ -70,7 +76,7 @@ def _midpoints(pixels: np.ndarray, weights: np.ndarray, projections: np.ndarray)
     return points, np.maximum(distance, 1e-6)
 
 
-def triangulate(pixels: np.ndarray, weights: np.ndarray, projections: np.ndarray) -> np.ndarray:
+def triangulate(pixels: np.ndarray, weights: np.ndarray, projections: np.ndarray, min_parallax_deg: float = 0.0) -> np.ndarray:
     """Confidence-weighted linear (DLT) triangulation.
 
     Each view contributes the two rows ``w (x P_3 - P_1)`` and ``w (y P_3 - P_2)``, each row
@@ -83,10 +89,13 @@ def triangulate(pixels: np.ndarray, weights: np.ndarray, projections: np.ndarray
         pixels: ``(K, ..., N, 2)`` observations of ``N`` points in ``K`` views, pixels.
         weights: ``(K, ..., N)`` confidences; 0 (or a non-finite pixel) means missing.
         projections: ``(K, ..., 3, 4)`` projection matrices, broadcast over the points.
+        min_parallax_deg: a point is left undetermined where no two views that see it look at it
+            from directions this many degrees apart (their rays fix no depth: cameras side by side).
 
     Returns:
         ``(..., N, 3)`` points in the world frame of the projections; NaN where fewer than two
-        views see a point or where the solution lies behind a camera that sees it.
+        views see a point, where the solution lies behind a camera that sees it, or where the views'
+        rays are nearer parallel than ``min_parallax_deg``.
     """
     pixels = np.asarray(pixels, dtype=np.float64)
     weights = np.asarray(weights, dtype=np.float64)
@@ -118,6 +127,11 @@ def triangulate(pixels: np.ndarray, weights: np.ndarray, projections: np.ndarray
         points = centre + scale[..., None] * homogeneous[..., :3] / homogeneous[..., 3:4]
     depth = np.einsum("...j,...j->...", projections[..., 2, :3], points) + projections[..., 2, 3]
     valid = (seen.sum(0) >= 2) & np.all((depth > 0) | ~seen, axis=0)
+    if min_parallax_deg > 0:
+        rays = _rays(xy, projections)[1]
+        cosines = np.einsum("a...i,b...i->ab...", rays, rays)
+        both = seen[:, None] & seen[None]
+        valid &= np.where(both, cosines, 1.0).min(axis=(0, 1)) <= np.cos(np.radians(min_parallax_deg))
     return np.where(valid[..., None], points, np.nan)
 
 

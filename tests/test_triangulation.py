@@ -55,3 +55,17 @@ def test_a_point_one_view_sees_is_missing() -> None:
     assert np.isnan(points[0]).all() and not inliers[:, 0].any()
     np.testing.assert_allclose(points[1], truth[1], atol=1e-9)
     assert inliers[:, 1].all()
+
+
+def test_rays_too_near_parallel_leave_a_point_undetermined() -> None:
+    """Two cameras 2 cm apart 5 m from the points (rays within 0.3 degrees) fix no depth: with
+    ``min_parallax_deg`` the points are NaN; views far apart still triangulate them exactly."""
+    truth, pixels, projections, centres = _scene()
+    rotation = Rotation.random(random_state=3).as_matrix()[None].repeat(2, axis=0)
+    side_by_side = projection_matrices(rotation, centres[:1] + np.array([[0.0, 0.0, 0.0], [0.02, 0.0, 0.0]]),
+                                       np.full(2, 1000.0), np.full((2, 2), 500.0))
+    near = np.stack([project(truth, side_by_side[k]) for k in range(2)])
+    assert np.isfinite(triangulate(near, np.ones(near.shape[:2]), side_by_side)).all()
+    assert np.isnan(triangulate(near, np.ones(near.shape[:2]), side_by_side, min_parallax_deg=1.0)).all()
+    points = triangulate(pixels, np.ones(pixels.shape[:2]), projections, min_parallax_deg=1.0)
+    np.testing.assert_allclose(points, truth, atol=1e-9)
