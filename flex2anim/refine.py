@@ -944,8 +944,43 @@ def refine(
     """
     # numpy's and scipy's BLAS run one thread here: their small solves gain nothing from more, and
     # their idle threads spinning beside torch's made the moving-camera solves ~3x slower on 2 cores.
+    start = time.perf_counter()
     with threadpool_limits(limits=1, user_api="blas"):
-        return _refine(answer, keypoints, pixel_scale, fps, focal, reference, options, device, progress, cameras)
+        try:
+            result = _refine(answer, keypoints, pixel_scale, fps, focal, reference, options, device, progress, cameras)
+            failure = None if _finite(result) else "it came out with non-finite values"
+        except (np.linalg.LinAlgError, torch.linalg.LinAlgError) as error:
+            failure = f"a solve failed ({str(error).splitlines()[0]})"
+    if failure is None:
+        return result
+    # A degenerate rig (views that see the same thing from the same place) or a numerical breakdown:
+    # the network's answer, never a broken one.
+    views = answer.root_rotations.shape[0]
+    keypoints = np.asarray(keypoints, dtype=np.float64)
+    focal = np.broadcast_to(np.asarray(focal, dtype=np.float64), (views,)).copy()
+    raw_px = _raw_reprojection(answer, np.nan_to_num(keypoints[..., :2]), np.clip(np.nan_to_num(keypoints[..., 2]), 0.0, 1.0),
+                               pixel_scale, focal)
+    rigs = tuple("moving" if r == "moving" else "static" for r in (options or RefineOptions()).rigs_for(views))
+    return _network_result(answer, reference, focal, rigs, raw_px, (), time.perf_counter() - start,
+                           (f"refinement failed: {failure}; the network's answer is used",))
+
+
+def _finite(result: Refinement) -> bool:
+    """Whether every number of a refinement's answer and cameras is finite."""
+    arrays = (result.local_rotations, result.bone_lengths, result.root_rotations, result.root_positions,
+              result.camera_rotations, result.camera_positions, result.focal, result.principal, result.contacts)
+    return all(bool(np.all(np.isfinite(a))) for a in arrays)
+
+
+def _network_result(network: NetworkAnswer, reference: int, focal: np.ndarray, rigs: tuple[str, ...], raw_px: np.ndarray,
+                    flagged: tuple[int, ...], seconds: float, notes: tuple[str, ...]) -> Refinement:
+    """The network's own answer as a :class:`Refinement` (``refined`` False), its cameras implied by
+    the per-view root tracks."""
+    rot_t, pos_t = implied_cameras(network, reference)
+    views = len(focal)
+    return Refinement(network.local_rotations, network.bone_lengths, network.root_rotations, network.root_positions, rot_t,
+                      pos_t, focal, np.zeros((views, 2)), rigs, raw_px, raw_px, flagged, network.contacts, False, seconds,
+                      notes)
 
 
 def _refine(
@@ -1120,12 +1155,7 @@ def _refine(
     if not fits or doubt is not None:
         why = "it fits the 2D not clearly better than the network's answer" if not fits else doubt
         notes += (f"refinement rejected: {why}; the network's answer is used",)
-        rot_t, pos_t = implied_cameras(network, reference)
-        return Refinement(
-            network.local_rotations, network.bone_lengths, network.root_rotations, network.root_positions, rot_t,
-            pos_t, start_focal, np.zeros((views, 2)), rigs, raw_px, raw_px, tuple(flagged), network.contacts, False,
-            seconds, notes,
-        )
+        return _network_result(network, reference, start_focal, rigs, raw_px, tuple(flagged), seconds, notes)
     return Refinement(
         out["local"].astype(np.float32), bones.astype(np.float32), root_cam_rot, root_cam_pos, out["cam_rot"],
         out["cam_pos"], focal, principal, rigs, refined_px, raw_px, tuple(flagged), out["contacts"].astype(np.float32),

@@ -235,6 +235,35 @@ def test_a_static_rig_comes_out_static() -> None:
     assert spread.max() < 0.01
 
 
+@pytest.mark.parametrize("failure", ["solve", "non-finite"])
+def test_a_numerical_failure_gives_the_network_answer_with_a_note(monkeypatch, failure: str) -> None:
+    """A solve that breaks down (a degenerate rig) or cameras with NaNs in them (which the checks on
+    the body's fit do not see): the network's own answer comes back, not refined, finite, with a note
+    saying so."""
+    import flex2anim.refine as refine_module
+
+    sample, truth, focal = _truth(0)
+    size = sample["image_size"].astype(np.float64)
+    keypoints = image_unit_keypoints(sample["keypoints_px"], size[:, 0], size[:, 1])
+    solve = refine_module._solve_window
+
+    def broken(*args, **kwargs):
+        if failure == "solve":
+            raise torch.linalg.LinAlgError("linalg.svd: the input matrix contained non-finite values")
+        result = solve(*args, **kwargs)
+        return {**result, "cam_pos": result["cam_pos"] * np.nan}
+
+    start = _perturbed(truth, np.random.default_rng(1), degrees=6.0)
+    assert refine(start, keypoints, size.max(-1), 30.0, focal, 0, RefineOptions(rig="static")).refined
+    monkeypatch.setattr(refine_module, "_solve_window", broken)
+    result = refine(start, keypoints, size.max(-1), 30.0, focal, 0, RefineOptions(rig="static"))
+    assert not result.refined and result.notes[-1].startswith("refinement failed: ")
+    assert ("a solve failed" if failure == "solve" else "non-finite") in result.notes[-1]
+    np.testing.assert_array_equal(result.local_rotations, start.local_rotations)
+    assert result.rig == ("static",) * 3 and np.isfinite(result.reprojection_px).all()
+    assert np.isfinite(result.camera_rotations).all() and np.isfinite(result.camera_positions).all()
+
+
 def test_a_view_the_network_reads_back_to_front_is_calibrated_from_the_2d_alone(monkeypatch) -> None:
     """The network's start explains every view within the noise: the 2D's start is not computed. With
     one view's reading turned 180 degrees the network's start cannot explain it, and the start from the
