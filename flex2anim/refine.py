@@ -110,10 +110,13 @@ class RefineOptions:
         camera_acceleration_sigma: moving cameras' centre acceleration spread, metres / s^2 (rotation:
             the same number in radians / s^2).
         contact_sigma: foot speed spread in contact, metres / s.
-        point_tie_depth: the fitted body's joints are held to the calibration stage's as far as the
-            expected 2D noise places a point this far (metres) from a camera of focal length 1 (image
-            units): a spread of ``point_tie_depth * noise_px`` metres (10 mm at the defaults) for a joint
-            every view sees with full confidence (less confident ones are held more loosely).
+        point_tie_depth: the fitted body's joints are held to the calibration stage's as far as each
+            view's 2D noise places a point this far (metres) from a camera of focal length 1 (image
+            units): a spread of ``point_tie_depth * s`` metres for a joint a view sees with full
+            confidence, ``s`` the median reprojection error the view showed in the calibration (at least
+            half of ``noise_px``; :func:`_view_precision`): 6 mm with exact 2D, 7-11 mm in the real
+            demo's views, 13-15 mm typical of the benchmark's noisy 2D. Less confident joints are held
+            more loosely.
         point_tie_gain: that tie is at most this many times what the views tell of the joint in each
             direction (their information matrix): looser along a direction they hardly see.
         bad_view_ratio: a view whose median residual is this many times the other views' is flagged.
@@ -155,7 +158,7 @@ class RefineOptions:
     output_acceleration_sigma: float = 8.0
     camera_acceleration_sigma: float = 6.0
     contact_sigma: float = 0.1
-    point_tie_depth: float = 2.0
+    point_tie_depth: float = 2.5
     point_tie_gain: float = 5.0
     bad_view_ratio: float = 3.0
     max_root_deviation_deg: float = 40.0
@@ -683,12 +686,13 @@ def _bundle_adjusted(problem: _Problem, start: torch.Tensor, options: RefineOpti
     cam_pos = torch.where(moving[:, None, None], solved.cam_pos, solved.cam_pos[:, :1])
     if not bool(moving.any()):
         cam_rot, cam_pos = cam_rot[:, :1], cam_pos[:, :1]
-    # Each view's detections weighed by the noise they showed here (in the body fit too), and what
-    # the views then tell of each joint: how firmly the body fit is held to it.
+    # Each view's detections weighed by the noise they showed here (in the body fit too, and in the
+    # tie's cap: a view that fits within little noise holds the joints more firmly), and what the
+    # views then tell of each joint: how firmly the body fit is held to it.
     precision = torch.as_tensor(_view_precision(squared_errors(solved).cpu().numpy(), solved.weight.cpu().numpy(), options),
                                 dtype=solved.weight.dtype, device=solved.weight.device)
     information = view_information(replace(solved, weight=solved.weight * precision[:, None, None]), settings, options.robust_end)
-    tie = _point_tie(information, solved.weight, options)
+    tie = _point_tie(information, solved.weight * precision[:, None, None], options)
     centre = None if solved.principal is None else solved.principal.to(dtype)
     return (cam_rot.to(dtype), cam_pos.to(dtype), solved.focal.to(dtype), bones, solved.points.to(dtype), precision.to(dtype),
             tie.to(dtype), centre)
