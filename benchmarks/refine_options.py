@@ -3,7 +3,7 @@ of one setting (views, exact or noisy 2D, static or moving cameras) on the bench
 samples, scored as `flex2anim eval` scores it, for tuning :class:`flex2anim.refine.RefineOptions`.
 
 Without ``--set`` it reproduces the page's row (the last digit can differ with the number of torch
-threads: ``--threads 1`` gives 34.95 mm where the page's noisy static 4-view row has 34.9); ``--per-sample`` adds
+threads: ``--threads 1`` gives 35.04 mm where the page's noisy static 4-view row has 35.0); ``--per-sample`` adds
 one line per sample (the clip, MPJPE, PA-MPJPE, N-MPJPE, acceleration, foot skate, contact F1, camera rotation
 and focal errors, the toes' mean error (``toes``, mm: MPJPE has no toes), and its worst joint error in
 any frame); the ``all`` line has the toes' mean too. ``--no-zoom`` and ``--centred-principal-points`` change the samples instead (exactly,
