@@ -114,9 +114,8 @@ class RefineOptions:
             view's 2D noise places a point this far (metres) from a camera of focal length 1 (image
             units): a spread of ``point_tie_depth * s`` metres for a joint a view sees with full
             confidence, ``s`` the median reprojection error the view showed in the calibration (at least
-            half of ``noise_px``; :func:`_view_precision`): 6 mm with exact 2D, 7-11 mm in the real
-            demo's views, 13-15 mm typical of the benchmark's noisy 2D. Less confident joints are held
-            more loosely.
+            half of ``noise_px``, :func:`_view_precision`: 6.25 mm at the defaults). Less confident
+            joints, and noisier views, hold more loosely.
         point_tie_gain: that tie is at most this many times what the views tell of the joint in each
             direction (their information matrix): looser along a direction they hardly see.
         bad_view_ratio: a view whose median residual is this many times the other views' is flagged.
@@ -748,7 +747,9 @@ def _agreed_points(solved: BundleProblem, options: RefineOptions) -> torch.Tenso
 
 def _point_tie(information: torch.Tensor, weight: torch.Tensor, options: RefineOptions) -> torch.Tensor:
     """``(T, N, 3, 3)`` how strongly the body fit is held to the calibration stage's joints, metres^-2:
-    ``c / (point_tie_depth * noise_px)^2`` (``c`` the joint's mean confidence over the views) in every direction, but
+    ``c / (point_tie_depth * noise_px)^2`` in every direction (``c`` the joint's mean over the views of
+    the ``(K, T, N)`` ``weight``: confidence times the view's precision, ``(noise_px / s)^2`` with ``s``
+    the noise it showed, :func:`_view_precision`), but
     at most ``point_tie_gain`` times what the views tell of the joint in that direction (the
     eigenvalues of its ``(T, N, 3, 3)`` view ``information``), so that where the views leave a
     direction open (two cameras facing each other: the depth between them), the network's body
@@ -960,13 +961,18 @@ def refine(
     # A degenerate rig (views that see the same thing from the same place) or a numerical breakdown:
     # the network's answer, never a broken one.
     views = answer.root_rotations.shape[0]
-    keypoints = np.asarray(keypoints, dtype=np.float64)
     focal = np.broadcast_to(np.asarray(focal, dtype=np.float64), (views,)).copy()
-    raw_px = _raw_reprojection(answer, np.nan_to_num(keypoints[..., :2]), np.clip(np.nan_to_num(keypoints[..., 2]), 0.0, 1.0),
-                               pixel_scale, focal)
+    raw_px = _raw_reprojection(answer, *_observations(keypoints), pixel_scale, focal)
     rigs = tuple("moving" if r == "moving" else "static" for r in (options or RefineOptions()).rigs_for(views))
     return _network_result(answer, reference, focal, rigs, raw_px, (), time.perf_counter() - start,
                            (f"refinement failed: {failure}; the network's answer is used",))
+
+
+def _observations(keypoints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``((K, T, N, 2) uv, (K, T, N) confidence in [0, 1])`` of ``(K, T, N, 3)`` keypoints, missing
+    values as 0."""
+    keypoints = np.asarray(keypoints, dtype=np.float64)
+    return np.nan_to_num(keypoints[..., :2]), np.clip(np.nan_to_num(keypoints[..., 2]), 0.0, 1.0)
 
 
 def _finite(result: Refinement) -> bool:
@@ -1004,8 +1010,7 @@ def _refine(
     if cameras is not None and (np.shape(cameras[0]) != (views, 3, 3) or np.shape(cameras[1]) != (views, 3)):
         raise ValueError(f"cameras must be (({views}, 3, 3) rotations, ({views}, 3) centres), got "
                          f"{np.shape(cameras[0])}, {np.shape(cameras[1])}")
-    uv = np.nan_to_num(keypoints[..., :2])
-    confidence = np.clip(np.nan_to_num(keypoints[..., 2]), 0.0, 1.0)
+    uv, confidence = _observations(keypoints)
     focal = np.broadcast_to(np.asarray(focal, dtype=np.float64), (views,)).copy()
     start_focal = focal.copy()
     network = answer  # what a rejected fit falls back to (``answer`` takes the calibrated bone lengths)

@@ -62,11 +62,10 @@ def _rays(pixels: np.ndarray, projections: np.ndarray) -> tuple[np.ndarray, np.n
     return centres, rays / np.linalg.norm(rays, axis=-1, keepdims=True)
 
 
-def _midpoints(pixels: np.ndarray, weights: np.ndarray, projections: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Weighted least-squares points nearest to the viewing rays, and their mean distance to the
-    camera centres: ``((..., N, 3), (..., N))``.  Arguments as :func:`triangulate`, ``weights``
-    already zero for missing observations."""
-    centres, rays = _rays(pixels, projections)
+def _midpoints(centres: np.ndarray, rays: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted least-squares points nearest to the viewing rays (:func:`_rays`), and their mean
+    distance to the camera centres: ``((..., N, 3), (..., N))``; ``weights`` ``(K, ..., N)`` already
+    zero for missing observations."""
     perp = np.eye(3) - rays[..., :, None] * rays[..., None, :]  # (K, ..., N, 3, 3)
     w = weights[..., None, None]
     lhs = (w * perp).sum(0) + 1e-9 * np.eye(3)
@@ -105,7 +104,8 @@ def triangulate(pixels: np.ndarray, weights: np.ndarray, projections: np.ndarray
     seen = np.isfinite(pixels).all(-1) & (weights > 0)
     weights = np.where(seen, weights, 0.0)
     xy = np.where(seen[..., None], pixels, 0.0)
-    centre, scale = _midpoints(xy, weights, projections)
+    centres, rays = _rays(xy, projections)
+    centre, scale = _midpoints(centres, rays, weights)
     frame = np.zeros(centre.shape[:-1] + (4, 4))
     frame[..., :3, :3] = scale[..., None, None] * np.eye(3)
     frame[..., :3, 3] = centre
@@ -128,7 +128,6 @@ def triangulate(pixels: np.ndarray, weights: np.ndarray, projections: np.ndarray
     depth = np.einsum("...j,...j->...", projections[..., 2, :3], points) + projections[..., 2, 3]
     valid = (seen.sum(0) >= 2) & np.all((depth > 0) | ~seen, axis=0)
     if min_parallax_deg > 0:
-        rays = _rays(xy, projections)[1]
         cosines = np.einsum("a...i,b...i->ab...", rays, rays)
         both = seen[:, None] & seen[None]
         valid &= np.where(both, cosines, 1.0).min(axis=(0, 1)) <= np.cos(np.radians(min_parallax_deg))
