@@ -143,7 +143,12 @@ see the same samples.  "Exact 2D" = exact projections; "noisy 2D" = the training
 Methods: **FLEX** (no cameras given) on all K views, and on view 0 alone; **FLEX + refinement**:
 the network's answer refined against every view's 2D keypoints (`flex2anim.refine`, the default of
 `flex2anim run`: cameras, focal lengths and body estimated together, no camera given, default focal
-1.0 as the start; "Focal err" is its mean |estimated / true − 1|); **DLT** (confidence-
+1.0 as the start; "Focal err" is its mean |estimated / true − 1|); **FLEX + refinement, height given**:
+the same outputs scaled to the sample's true T-pose height, as `flex2anim run --body-height` does
+(`flex2anim.evaluation.suite.with_true_height`): the virtual bodies are 1.45–2.0 m tall, drawn
+independently of the cameras and framed alike, so no uncalibrated view tells their size, and the
+refined row's MPJPE carries the network's guess of it (PA-MPJPE, camera rotations and focal lengths
+are the same in both rows); **DLT** (confidence-
 weighted linear triangulation) with the exact cameras (the calibrated upper bound), with cameras
 perturbed by 3 % and 4 % (rotation off by N(0, σ) rad about a random axis, centre off by N(0, σ·d)
 per axis, one draw per camera), and with cameras estimated from the 2D keypoints alone (essential

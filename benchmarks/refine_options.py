@@ -6,7 +6,9 @@ Without ``--set`` it reproduces the page's row (the last digit can differ with t
 threads: ``--threads 1`` gives 35.04 mm where the page's noisy static 4-view row has 35.0); ``--per-sample`` adds
 one line per sample (the clip, MPJPE, PA-MPJPE, N-MPJPE, acceleration, foot skate, contact F1, camera rotation
 and focal errors, the toes' mean error (``toes``, mm: MPJPE has no toes), and its worst joint error in
-any frame); the ``all`` line has the toes' mean too. ``--no-zoom`` and ``--centred-principal-points`` change the samples instead (exactly,
+any frame); the ``all`` line has the toes' mean too, and the next the MPJPE with each sample's true body
+height given, as ``flex2anim run --body-height`` scales the result (the eval's "height given" row).
+``--no-zoom`` and ``--centred-principal-points`` change the samples instead (exactly,
 through their 2D): cameras that keep their first frame's focal length, and principal points at the
 image centre, what the refinement assumes (``flex2anim.evaluation.mocap_eval.without_zoom``,
 ``with_centred_principal_points``): what the refinement would gain if it modelled zoom or the
@@ -84,6 +86,8 @@ def main() -> None:
     values = suite.score(outputs, samples)
     toes = [toe_error_mm(output, sample) for output, sample in zip(outputs, samples)]
     print("  all: " + ", ".join(f"{key} {values[key]:.2f}" for key in COLUMNS) + f", toes {np.mean(toes):.1f}")
+    given = suite.score([suite.with_true_height(output, sample) for output, sample in zip(outputs, samples)], samples)
+    print(f"  the true body height given (--body-height): mpjpe {given['mpjpe']:.2f}, accel {given['accel']:.2f}")
     if args.per_sample:
         for file, output, sample, toe in zip(files, outputs, samples, toes):
             one = suite.score([output], [sample])

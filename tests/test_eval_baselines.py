@@ -1,14 +1,20 @@
 """The camera-based baselines on noise-free synthetic scenes, where the answers are known."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
+from scipy.spatial.transform import Rotation
 
 from flex2anim.evaluation import metrics
 from flex2anim.evaluation.camera_perturbation import perturb_cameras
 from flex2anim.epipolar import estimate_cameras
 from flex2anim.evaluation.ik_baseline import fit_skeleton
-from flex2anim.evaluation.suite import default_methods, evaluate_setting
+from flex2anim.evaluation.suite import MethodOutput, default_methods, evaluate_setting, true_body_height, with_true_height
+from flex2anim.inference import scaled
+from flex2anim.refine import Refinement
+from flex2anim.skeleton import DEFAULT_BONE_LENGTHS, NUM_JOINTS
 from flex2anim.evaluation.synthetic import synthetic_sample
 from flex2anim.triangulation import projection_matrices, triangulate
 from flex2anim.model import FlexNet, ModelConfig
@@ -99,9 +105,13 @@ def test_suite_runs_every_method_side_by_side():
     by_name = {r.method: r.values for r in rows}
     assert set(by_name) == {
         "FLEX", "FLEX, view 0 only", "FLEX + refinement", "DLT, exact cameras", "DLT, cameras ±3 %", "DLT, cameras ±4 %",
-        "DLT, estimated cameras", "DLT + IK, exact cameras",
+        "DLT, estimated cameras", "DLT + IK, exact cameras", "FLEX + refinement, height given",
     }
     assert 0.0 <= by_name["FLEX + refinement"]["focal"] < 100.0  # the focal error (%) is reported
+    # The height-given row is the refined outputs rescaled: the same up to scale.
+    refined, given = by_name["FLEX + refinement"], by_name["FLEX + refinement, height given"]
+    assert given["pa_mpjpe"] == pytest.approx(refined["pa_mpjpe"], rel=1e-6)
+    assert given["cam_rot"] == refined["cam_rot"] and given["mpjpe"] != refined["mpjpe"]
     assert by_name["DLT, exact cameras"]["mpjpe"] < 1e-3
     assert by_name["DLT, exact cameras"]["cam_rot"] < 1e-6
     assert by_name["DLT, cameras ±3 %"]["cam_rot"] < by_name["DLT, cameras ±4 %"]["cam_rot"]
@@ -109,6 +119,26 @@ def test_suite_runs_every_method_side_by_side():
     mono = [synthetic_sample(rng, views=1, frames=12)]
     single = evaluate_setting(mono, default_methods(model), views=1, noise=False, moving=False, seed=0)
     assert [r.method for r in single] == ["FLEX"]
+
+
+def test_the_true_height_scales_the_points_as_body_height_scales_a_refinement():
+    rng = np.random.default_rng(3)
+    sample = synthetic_sample(rng, views=2, frames=6)
+    truth = true_body_height(sample)
+    points = rng.normal(size=(2, 6, 19, 3))
+    output = MethodOutput(points, None, None, 0.0, body_height=2.0 * truth)
+    assert np.allclose(with_true_height(output, sample).points, points / 2.0)
+    assert with_true_height(replace(output, body_height=truth), sample).points == pytest.approx(points)
+    with pytest.raises(ValueError, match="body height"):
+        with_true_height(replace(output, body_height=None), sample)
+    # What `run --body-height` does to a refinement (inference.scaled) scales its camera-frame points alike.
+    views, frames = 2, 6
+    rotations = Rotation.random(views * frames * NUM_JOINTS, random_state=1).as_matrix().reshape(frames, views, NUM_JOINTS, 3, 3)
+    refinement = Refinement(
+        rotations[:, 0], DEFAULT_BONE_LENGTHS.copy(), rotations[:, :, 0].swapaxes(0, 1), rng.normal(size=(views, frames, 3)),
+        rotations[:, :, 1].swapaxes(0, 1), rng.normal(size=(views, frames, 3)), np.ones(views), np.zeros((views, 2)),
+        ("static",) * views, np.ones(views), np.ones(views), (), np.zeros((frames, 2)), True, 0.0, ())
+    assert np.allclose(scaled(refinement, 1.3).camera_points(), 1.3 * refinement.camera_points())
 
 
 def test_essential_matrix_cameras_follow_moving_cameras_window_by_window():

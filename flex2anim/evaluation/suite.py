@@ -21,6 +21,10 @@ Methods
   or over twice that size count as missing (failed estimates).
 * ``DLT + IK``: DLT with the exact cameras, then the canonical skeleton fitted (``ik_baseline``).
 
+A method may have *variants*: rows scored from its same outputs changed after the fact, such as
+``FLEX + refinement, height given`` (:func:`with_true_height`: what ``flex2anim run --body-height``
+does with the person's true height; no uncalibrated camera measures absolute size).
+
 The foot skate is measured in the world: every method's camera-frame points are taken to the
 world through the true camera poses (so a moving camera does not move the feet).
 """
@@ -28,7 +32,7 @@ world through the true camera poses (so a moving camera does not move the feet).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import TYPE_CHECKING, Callable, Sequence
 
@@ -45,7 +49,7 @@ from flex2anim.evaluation.report import MetricRow
 from flex2anim.triangulation import (
     project, projection_matrices, triangulate,
 )
-from flex2anim.kinematics import rest_positions
+from flex2anim.kinematics import rest_height, rest_positions
 from flex2anim.skeleton import Skeleton
 
 if TYPE_CHECKING:
@@ -74,6 +78,8 @@ class MethodOutput:
             or the root's rotation in each camera) for the relative camera rotation, or ``None``.
         seconds: time the method took on the sample.
         focal: ``(V,)`` estimated focal lengths in image units, or ``None`` (not estimated).
+        body_height: the T-pose height of the method's skeleton, metres (``kinematics.rest_height``),
+            or ``None`` (no skeleton).
     """
 
     points: np.ndarray
@@ -81,18 +87,38 @@ class MethodOutput:
     camera_rotations: np.ndarray | None
     seconds: float
     focal: np.ndarray | None = None
+    body_height: float | None = None
 
 
 Method = Callable[[Sample, np.random.Generator], MethodOutput]
 
 
+Variant = Callable[[MethodOutput, Sample], MethodOutput]
+
+
 @dataclass(frozen=True)
 class MethodSpec:
-    """A named method and the fewest views it needs."""
+    """A named method, the fewest views it needs, and its variants: ``(name, change)`` pairs, each
+    a row of its own scored from the method's outputs changed by ``change`` (no second run)."""
 
     name: str
     run: Method
     min_views: int = 1
+    variants: tuple[tuple[str, Variant], ...] = ()
+
+
+def true_body_height(sample: Sample) -> float:
+    """The T-pose height of the sample's body, metres (``kinematics.rest_height``)."""
+    return rest_height(Skeleton.from_bone_lengths(np.asarray(sample["bone_lengths"], dtype=np.float64)))
+
+
+def with_true_height(output: MethodOutput, sample: Sample) -> MethodOutput:
+    """``output`` scaled to the sample's true body height: every camera-frame point times
+    ``true / estimated`` height, as ``flex2anim run --body-height`` scales the skeleton, the root
+    tracks and the cameras (``flex2anim.inference.scaled``; rotations and every view's 2D unchanged)."""
+    if output.body_height is None:
+        raise ValueError("with_true_height needs an output with a body height")
+    return replace(output, points=output.points * (true_body_height(sample) / output.body_height))
 
 
 def gt_points(sample: Sample) -> np.ndarray:
@@ -238,8 +264,9 @@ def flex_refined_method(model: torch.nn.Module, device: torch.device | str = "cp
         answer = network_answer(model, joints, size[:, 0], size[:, 1], DEFAULT_FOCAL, device=device, fps=fps)
         result = refine(answer, image_unit_keypoints(joints, size[:, 0], size[:, 1]), size.max(-1),
                         fps, np.full(views, DEFAULT_FOCAL), 0, options)
-        return MethodOutput(result.camera_points()[:, :, _EVAL], result.contacts.astype(np.float64), result.root_rotations, time.perf_counter() - start,
-                            result.focal)
+        height = rest_height(Skeleton.from_bone_lengths(result.bone_lengths.astype(np.float64)))
+        return MethodOutput(result.camera_points()[:, :, _EVAL], result.contacts.astype(np.float64), result.root_rotations,
+                            time.perf_counter() - start, result.focal, height)
 
     return run
 
@@ -249,7 +276,8 @@ def default_methods(model: torch.nn.Module | None, device: torch.device | str = 
     specs = []
     if model is not None:
         specs += [MethodSpec("FLEX", flex_method(model, device)), MethodSpec("FLEX, view 0 only", flex_method(model, device, True), 2),
-                  MethodSpec("FLEX + refinement", flex_refined_method(model, device), 2)]
+                  MethodSpec("FLEX + refinement", flex_refined_method(model, device), 2,
+                             (("FLEX + refinement, height given", with_true_height),))]
     specs += [
         MethodSpec("DLT, exact cameras", dlt_exact, 2),
         MethodSpec("DLT, cameras ±3 %", dlt_perturbed(0.03), 2),
@@ -314,4 +342,7 @@ def evaluate_setting(
             continue
         outputs = [spec.run(s, np.random.default_rng([seed, i])) for i, s in enumerate(samples)]
         rows.append(MetricRow(method=spec.name, views=views, noise=noise, moving=moving, values=score(outputs, samples)))
+        for name, change in spec.variants:
+            changed = [change(output, sample) for output, sample in zip(outputs, samples)]
+            rows.append(MetricRow(method=name, views=views, noise=noise, moving=moving, values=score(changed, samples)))
     return rows
