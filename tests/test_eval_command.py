@@ -36,8 +36,8 @@ def test_eval_writes_json_and_markdown_tables(tmp_path, model_file, mocap, capsy
     settings = {(r["noise"], r["moving"]) for r in rows}
     assert settings == {(False, False), (False, True), (True, False), (True, True)}
     methods = {r["method"] for r in rows if r["views"] == 2}
-    assert {"FLEX", "FLEX, view 0 only", "FLEX + refinement", "DLT, exact cameras", "DLT, cameras ±3 %", "DLT, cameras ±4 %",
-            "DLT, estimated cameras"} == methods
+    assert {"FLEX", "FLEX, view 0 only", "FLEX + refinement", "FLEX + refinement, height given", "DLT, exact cameras",
+            "DLT, cameras ±3 %", "DLT, cameras ±4 %", "DLT, estimated cameras"} == methods
     assert {r["method"] for r in rows if r["views"] == 1} == {"FLEX"}
     exact = [r for r in rows if r["method"] == "DLT, exact cameras" and not r["noise"]]
     assert all(r["values"]["mpjpe"] < 1.0 for r in exact)  # noise-free DLT with exact cameras: ~0 mm
