@@ -251,6 +251,9 @@ def main() -> None:
         Benchmark("The refinement started from the truth", "benchmarks/refine_from_truth.py",
                   ("--data", str(mocap / "bandai"), "--data", str(mocap / "reactidle"),
                    "--clips", "1" if quick else str(args.clips)), 900),
+        Benchmark("The refinement against the network alone, over seeds", "benchmarks/refine_vs_network.py",
+                  ("--data", str(mocap / "bandai"), "--data", str(mocap / "reactidle"),
+                   "--clips", "1" if quick else str(args.clips), "--seeds", "0" if quick else "0,1,2"), 1800),
     ]
     sections.append("## Other benchmarks\n")
     sections += [benchmark_section(b) for b in benchmarks]

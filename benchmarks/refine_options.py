@@ -7,7 +7,9 @@ threads: ``--threads 1`` gives 35.04 mm where the page's noisy static 4-view row
 one line per sample (the clip, MPJPE, PA-MPJPE, N-MPJPE, acceleration, foot skate, contact F1, camera rotation
 and focal errors, the toes' mean error (``toes``, mm: MPJPE has no toes), and its worst joint error in
 any frame); the ``all`` line has the toes' mean too, and the next the MPJPE with each sample's true body
-height given, as ``flex2anim run --body-height`` scales the result (the eval's "height given" row).
+height given, as ``flex2anim run --body-height`` scales the result (the eval's "height given" row), then the
+network alone's MPJPE on the same samples (the eval's "FLEX" row) and in how many samples the refinement is
+worse than the network by more than 1 mm (the issue asks that it never be).
 ``--no-zoom`` and ``--centred-principal-points`` change the samples instead (exactly,
 through their 2D): cameras that keep their first frame's focal length, and principal points at the
 image centre, what the refinement assumes (``flex2anim.evaluation.mocap_eval.without_zoom``,
@@ -76,9 +78,11 @@ def main() -> None:
         samples = [without_zoom(sample) for sample in samples]
     if args.centred_principal_points:
         samples = [with_centred_principal_points(sample) for sample in samples]
-    method = suite.flex_refined_method(load_model(), options=options)
+    model = load_model()
+    method = suite.flex_refined_method(model, options=options)
     start = time.perf_counter()
     outputs = [method(sample, np.random.default_rng([args.seed, i])) for i, sample in enumerate(samples)]
+    network = [suite.flex_method(model)(sample, np.random.default_rng([args.seed, i])) for i, sample in enumerate(samples)]
     setting = f"{args.views} views, {'noisy' if args.noisy else 'exact'} 2D, {'moving' if args.moving else 'static'} cameras"
     changed = [flag for flag, on in (("no zoom", args.no_zoom), ("principal points centred", args.centred_principal_points)) if on]
     setting += "".join(f", {flag}" for flag in changed)
@@ -88,6 +92,11 @@ def main() -> None:
     print("  all: " + ", ".join(f"{key} {values[key]:.2f}" for key in COLUMNS) + f", toes {np.mean(toes):.1f}")
     given = suite.score([suite.with_true_height(output, sample) for output, sample in zip(outputs, samples)], samples)
     print(f"  the true body height given (--body-height): mpjpe {given['mpjpe']:.2f}, accel {given['accel']:.2f}")
+    alone = [suite.score([one], [sample])["mpjpe"] for one, sample in zip(network, samples)]
+    refined = [suite.score([one], [sample])["mpjpe"] for one, sample in zip(outputs, samples)]
+    worse = sum(r > a + WORSE_MM for r, a in zip(refined, alone))
+    print(f"  the network alone: mpjpe {suite.score(network, samples)['mpjpe']:.2f}; the refinement worse than it by more "
+          f"than {WORSE_MM:g} mm in {worse} of {len(samples)} samples")
     if args.per_sample:
         for file, output, sample, toe in zip(files, outputs, samples, toes):
             one = suite.score([output], [sample])
@@ -96,6 +105,9 @@ def main() -> None:
 
 
 #: The toe points' columns among the evaluated points (MPJPE leaves them out: H3.6M has no toes).
+#: A sample counts as made worse by the refinement when its MPJPE exceeds the network's by more than this, mm.
+WORSE_MM = 1.0
+
 TOES = [list(metrics.EVAL_POINTS).index(POINT_NAMES.index(name)) for name in ("LeftToeEnd", "RightToeEnd")]
 
 
