@@ -107,9 +107,14 @@ class MethodSpec:
     variants: tuple[tuple[str, Variant], ...] = ()
 
 
+def body_height(bone_lengths: np.ndarray) -> float:
+    """The T-pose height of the canonical skeleton with ``(NUM_BONES,)`` bone lengths, metres (``kinematics.rest_height``)."""
+    return rest_height(Skeleton.from_bone_lengths(np.asarray(bone_lengths, dtype=np.float64)))
+
+
 def true_body_height(sample: Sample) -> float:
-    """The T-pose height of the sample's body, metres (``kinematics.rest_height``)."""
-    return rest_height(Skeleton.from_bone_lengths(np.asarray(sample["bone_lengths"], dtype=np.float64)))
+    """The T-pose height of the sample's body, metres."""
+    return body_height(sample["bone_lengths"])
 
 
 def with_true_height(output: MethodOutput, sample: Sample) -> MethodOutput:
@@ -264,9 +269,8 @@ def flex_refined_method(model: torch.nn.Module, device: torch.device | str = "cp
         answer = network_answer(model, joints, size[:, 0], size[:, 1], DEFAULT_FOCAL, device=device, fps=fps)
         result = refine(answer, image_unit_keypoints(joints, size[:, 0], size[:, 1]), size.max(-1),
                         fps, np.full(views, DEFAULT_FOCAL), 0, options)
-        height = rest_height(Skeleton.from_bone_lengths(result.bone_lengths.astype(np.float64)))
         return MethodOutput(result.camera_points()[:, :, _EVAL], result.contacts.astype(np.float64), result.root_rotations,
-                            time.perf_counter() - start, result.focal, height)
+                            time.perf_counter() - start, result.focal, body_height(result.bone_lengths))
 
     return run
 
