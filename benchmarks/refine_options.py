@@ -92,11 +92,9 @@ def main() -> None:
     print("  all: " + ", ".join(f"{key} {values[key]:.2f}" for key in COLUMNS) + f", toes {np.mean(toes):.1f}")
     given = suite.score([suite.with_true_height(output, sample) for output, sample in zip(outputs, samples)], samples)
     print(f"  the true body height given (--body-height): mpjpe {given['mpjpe']:.2f}, accel {given['accel']:.2f}")
-    alone = [suite.score([one], [sample])["mpjpe"] for one, sample in zip(network, samples)]
-    refined = [suite.score([one], [sample])["mpjpe"] for one, sample in zip(outputs, samples)]
-    worse = sum(r > a + WORSE_MM for r, a in zip(refined, alone))
+    worse = suite.made_worse(suite.sample_mpjpe(network, samples), suite.sample_mpjpe(outputs, samples))
     print(f"  the network alone: mpjpe {suite.score(network, samples)['mpjpe']:.2f}; the refinement worse than it by more "
-          f"than {WORSE_MM:g} mm in {worse} of {len(samples)} samples")
+          f"than {suite.WORSE_MM:g} mm in {worse} of {len(samples)} samples")
     if args.per_sample:
         for file, output, sample, toe in zip(files, outputs, samples, toes):
             one = suite.score([output], [sample])
@@ -105,9 +103,6 @@ def main() -> None:
 
 
 #: The toe points' columns among the evaluated points (MPJPE leaves them out: H3.6M has no toes).
-#: A sample counts as made worse by the refinement when its MPJPE exceeds the network's by more than this, mm.
-WORSE_MM = 1.0
-
 TOES = [list(metrics.EVAL_POINTS).index(POINT_NAMES.index(name)) for name in ("LeftToeEnd", "RightToeEnd")]
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import time
 from concurrent.futures import ProcessPoolExecutor
+from functools import partial
 from itertools import product
 
 import numpy as np
@@ -22,8 +23,6 @@ from flex2anim.evaluation import suite
 from flex2anim.evaluation.mocap_eval import EvalConfig, load_clips, select_clip_files, setting_samples
 from flex2anim.model import load_model
 
-#: A sample counts as made worse when the refined MPJPE exceeds the network's by more than this, mm.
-WORSE_MM = 1.0
 SETTINGS = tuple(product((False, True), (False, True)))  # (noisy, moving)
 
 
@@ -33,12 +32,9 @@ def compare(data: list[str], clips: int, views: int, noisy: bool, moving: bool, 
     samples = setting_samples(load_clips(select_clip_files(data, clips, seed)), views, noisy, moving,
                               EvalConfig(views=(views,), seed=seed))
     model = load_model()
-    methods = (suite.flex_method(model), suite.flex_refined_method(model))
-    scores = []
-    for method in methods:
-        outputs = [method(sample, np.random.default_rng([seed, i])) for i, sample in enumerate(samples)]
-        scores.append([suite.score([output], [sample])["mpjpe"] for output, sample in zip(outputs, samples)])
-    return scores[0], scores[1]
+    network, refined = ([method(sample, np.random.default_rng([seed, i])) for i, sample in enumerate(samples)]
+                        for method in (suite.flex_method(model), suite.flex_refined_method(model)))
+    return suite.sample_mpjpe(network, samples), suite.sample_mpjpe(refined, samples)
 
 
 def main() -> None:
@@ -54,26 +50,24 @@ def main() -> None:
     jobs = [(k, noisy, moving, seed) for k in views for noisy, moving in SETTINGS for seed in seeds]
     start = time.perf_counter()
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        results = list(pool.map(compare, *zip(*[(args.data, args.clips, *job) for job in jobs])))
+        results = list(pool.map(partial(compare, args.data, args.clips), *zip(*jobs)))
     print(f"{args.clips} clips per seed, one sample each; MPJPE (mm) of the network alone and refined; samples made worse "
-          f"than the network by more than {WORSE_MM:g} mm ({time.perf_counter() - start:.0f} s)\n")
+          f"than the network by more than {suite.WORSE_MM:g} mm ({time.perf_counter() - start:.0f} s)\n")
     print("| K | setting | seed | network | refined | samples made worse |")
     print("|---:|:---|---:|---:|---:|---:|")
     by_setting: dict[tuple[int, bool, bool], list[tuple[list[float], list[float]]]] = {}
     for (k, noisy, moving, seed), (network, refined) in zip(jobs, results):
         by_setting.setdefault((k, noisy, moving), []).append((network, refined))
-        worse = sum(r > n + WORSE_MM for n, r in zip(network, refined))
         print(f"| {k} | {'noisy' if noisy else 'exact'} 2D, {'moving' if moving else 'static'} | {seed} | "
-              f"{np.mean(network):.1f} | {np.mean(refined):.1f} | {worse} of {len(network)} |")
+              f"{np.mean(network):.1f} | {np.mean(refined):.1f} | {suite.made_worse(network, refined)} of {len(network)} |")
     print("\nMean over the seeds:\n")
     print("| K | setting | network | refined | samples made worse |")
     print("|---:|:---|---:|---:|---:|")
     for (k, noisy, moving), pairs in by_setting.items():
         network = [v for pair in pairs for v in pair[0]]
         refined = [v for pair in pairs for v in pair[1]]
-        worse = sum(r > n + WORSE_MM for n, r in zip(network, refined))
         print(f"| {k} | {'noisy' if noisy else 'exact'} 2D, {'moving' if moving else 'static'} | {np.mean(network):.1f} | "
-              f"{np.mean(refined):.1f} | {worse} of {len(network)} |")
+              f"{np.mean(refined):.1f} | {suite.made_worse(network, refined)} of {len(network)} |")
 
 
 if __name__ == "__main__":

@@ -11,7 +11,9 @@ from flex2anim.evaluation import metrics
 from flex2anim.evaluation.camera_perturbation import perturb_cameras
 from flex2anim.epipolar import estimate_cameras
 from flex2anim.evaluation.ik_baseline import fit_skeleton
-from flex2anim.evaluation.suite import MethodOutput, default_methods, evaluate_setting, true_body_height, with_true_height
+from flex2anim.evaluation.suite import (
+    MethodOutput, default_methods, evaluate_setting, made_worse, true_body_height, with_true_height,
+)
 from flex2anim.inference import scaled
 from flex2anim.refine import Refinement
 from flex2anim.skeleton import DEFAULT_BONE_LENGTHS, NUM_JOINTS
@@ -119,6 +121,10 @@ def test_suite_runs_every_method_side_by_side():
     mono = [synthetic_sample(rng, views=1, frames=12)]
     single = evaluate_setting(mono, default_methods(model), views=1, noise=False, moving=False, seed=0)
     assert [r.method for r in single] == ["FLEX"]
+
+
+def test_a_sample_is_made_worse_only_beyond_the_margin():
+    assert made_worse([50.0, 50.0, 50.0, 50.0], [50.9, 51.5, 40.0, 80.0]) == 2
 
 
 def test_the_true_height_scales_the_points_as_body_height_scales_a_refinement():

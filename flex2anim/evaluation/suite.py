@@ -331,6 +331,20 @@ def score(outputs: Sequence[MethodOutput], samples: Sequence[Sample]) -> dict[st
     return values
 
 
+#: A sample counts as made worse by a method when its MPJPE exceeds another's by more than this, mm.
+WORSE_MM = 1.0
+
+
+def sample_mpjpe(outputs: Sequence[MethodOutput], samples: Sequence[Sample]) -> list[float]:
+    """Each sample's MPJPE on its own (mm), as :func:`score` measures it."""
+    return [score([output], [sample])["mpjpe"] for output, sample in zip(outputs, samples)]
+
+
+def made_worse(before: Sequence[float], after: Sequence[float]) -> int:
+    """How many samples' MPJPE (mm) went from ``before`` to more than :data:`WORSE_MM` above it in ``after``."""
+    return sum(a > b + WORSE_MM for b, a in zip(before, after))
+
+
 def evaluate_setting(
     samples: Sequence[Sample], methods: Sequence[MethodSpec], views: int, noise: bool, moving: bool, seed: int
 ) -> list[MetricRow]:
