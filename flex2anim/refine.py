@@ -124,6 +124,11 @@ class RefineOptions:
             views; the network's own error per view is 10-30 degrees, 50 in a hard view): a mirror-image
             or depth-reversed fit can explain the 2D as well as the right one, and turns the body away
             from the network's reading in every view, not in one.
+        two_view_root_deviation_deg: the same limit where the clip has two views: their 2D fixes their
+            relative geometry only up to a fundamental matrix, so a wrong pair of cameras fits them both
+            more easily and the network's reading weighs more; the top of the network's own error
+            (2 noisy moving views, seeds 0-2: 68.2, 69.9, 92.5 -> 68.2, 69.9, 80.1 mm; an exact 2-view
+            fit that helps turned 25-30 degrees; the real trial's pairs at most 15).
         max_pose_change_mm: the result is rejected when its body's pose differs from the network's
             by more than this (mean joint distance, each frame aligned by a similarity), or by more
             than ``pose_change_gain`` times the network's own 2D misfit at the body where that is
@@ -161,6 +166,7 @@ class RefineOptions:
     point_tie_gain: float = 5.0
     bad_view_ratio: float = 3.0
     max_root_deviation_deg: float = 40.0
+    two_view_root_deviation_deg: float = 30.0
     max_pose_change_mm: float = 100.0
     pose_change_gain: float = 1.5
     accept_ratio: float = 0.8
@@ -1271,8 +1277,9 @@ def _facing_doubt(turned: np.ndarray, focal: np.ndarray, start_focal: np.ndarray
 
     A mirror-image or depth-reversed fit is turned away from that reading in every view: the median
     over views of ``turned`` (``(K,)`` degrees, :func:`_root_deviation_deg`; NaN: not judged) must be
-    within ``options.max_root_deviation_deg``. One view may be turned further (the network misreads a
-    hard view by 50-75 degrees where the views agree on the right fit), but not through a focal
+    within ``options.max_root_deviation_deg`` (``two_view_root_deviation_deg`` with two views). One
+    view may be turned further (the network misreads a hard view by 50-75 degrees where the views
+    agree on the right fit), but not through a focal
     length (``(K,)`` image units) more than :data:`FACING_FOCAL_SIGMAS` prior spreads from its start:
     a view refitted as seen from far away (or close up) trades its perspective for depth, the way a
     wrong basin explains it. Nor by more than :data:`FACING_TURN_UNEXPLAINED_DEG` where its median
@@ -1281,7 +1288,7 @@ def _facing_doubt(turned: np.ndarray, focal: np.ndarray, start_focal: np.ndarray
     about as well was right, and the refined camera of that view is a wrong solution (seen on a
     synthetic moving rig: one view turned over 100 degrees, fitted no better than by the network).
     """
-    limit = options.max_root_deviation_deg
+    limit = options.two_view_root_deviation_deg if len(turned) == 2 else options.max_root_deviation_deg
     judged = np.flatnonzero(np.isfinite(turned))
     if judged.size == 0:
         return "no frame of the network's answer is reliable enough to check it against"

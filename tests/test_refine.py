@@ -357,6 +357,17 @@ def test_one_view_may_be_turned_past_the_limit_only_through_a_focal_length_near_
                          options) is None
 
 
+def test_two_views_are_held_closer_to_the_networks_facing() -> None:
+    """A body turned 33 degrees (median over the views) from the network's reading passes with four
+    views (limit 40) and is refused with two (limit 30: two views' 2D fits a wrong pair of cameras more easily)."""
+    options = RefineOptions()
+    four = _facing_doubt(np.array([36.0, 30.0, 36.0, 30.0]), np.ones(4), np.ones(4), np.full(4, 8.0), np.full(4, 30.0), options)
+    assert four is None
+    two = _facing_doubt(np.array([36.0, 30.0]), np.ones(2), np.ones(2), np.full(2, 8.0), np.full(2, 30.0), options)
+    assert two is not None and "faces the cameras 33 degrees" in two
+    assert _facing_doubt(np.array([24.0, 18.0]), np.ones(2), np.ones(2), np.full(2, 8.0), np.full(2, 30.0), options) is None
+
+
 def test_one_view_turned_far_from_a_reading_that_fits_it_as_well_is_a_wrong_solution() -> None:
     """A view turned 107 degrees from the network's reading: kept where the refined camera explains its
     2D clearly better (the network read it back to front), refused where the reading fits it about as well."""
