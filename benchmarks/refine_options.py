@@ -10,7 +10,8 @@ any frame); the ``all`` line has the toes' mean too, and the next the MPJPE with
 height given, as ``flex2anim run --body-height`` scales the result (the eval's "height given" row), then the
 network alone's MPJPE on the same samples (the eval's "FLEX" row) and in how many samples the refinement is
 worse than the network by more than 1 mm (the issue asks that it never be).
-``--no-zoom`` and ``--centred-principal-points`` change the samples instead (exactly,
+``--frames`` makes longer samples than the page's 64 frames (2 s at 30 fps), one per chosen clip long
+enough. ``--no-zoom`` and ``--centred-principal-points`` change the samples instead (exactly,
 through their 2D): cameras that keep their first frame's focal length, and principal points at the
 image centre, what the refinement assumes (``flex2anim.evaluation.mocap_eval.without_zoom``,
 ``with_centred_principal_points``): what the refinement would gain if it modelled zoom or the
@@ -61,6 +62,7 @@ def main() -> None:
     parser.add_argument("--noisy", action="store_true", help="detector-like 2D noise (default: exact 2D)")
     parser.add_argument("--moving", action="store_true", help="moving cameras (default: static)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--frames", type=int, default=EvalConfig.frames, help="frames per sample (30 fps)")
     parser.add_argument("--set", dest="settings", action="append", default=[], metavar="NAME=VALUE",
                         help="a RefineOptions field to change (repeatable)")
     parser.add_argument("--per-sample", action="store_true")
@@ -71,9 +73,14 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     options = RefineOptions(**parse_settings(args.settings))
+    config = EvalConfig(views=(args.views,), seed=args.seed, frames=args.frames)
     files = select_clip_files(args.data, args.clips, args.seed)
-    samples = setting_samples(load_clips(files), args.views, args.noisy, args.moving,
-                              EvalConfig(views=(args.views,), seed=args.seed))
+    # One sample per clip long enough for a sample (the samples leave shorter ones out).
+    chosen = [(f, c) for f, c in zip(files, load_clips(files)) if (c.num_frames - 1) / c.fps >= (config.frames - 1) / config.fps]
+    if not chosen:
+        parser.error(f"no chosen clip is {config.frames} frames at {config.fps:g} fps long")
+    files, clips = [f for f, _ in chosen], [c for _, c in chosen]
+    samples = setting_samples(clips, args.views, args.noisy, args.moving, config)
     if args.no_zoom:
         samples = [without_zoom(sample) for sample in samples]
     if args.centred_principal_points:
