@@ -10,8 +10,10 @@ any frame); the ``all`` line has the toes' mean too, and the next the MPJPE with
 height given, as ``flex2anim run --body-height`` scales the result (the eval's "height given" row), then the
 network alone's MPJPE on the same samples (the eval's "FLEX" row) and in how many samples the refinement is
 worse than the network by more than 1 mm (the issue asks that it never be).
-``--frames`` makes longer samples than the page's 64 frames (2 s at 30 fps), one per chosen clip long
-enough. ``--no-zoom`` and ``--centred-principal-points`` change the samples instead (exactly,
+``--frames`` makes longer samples than the page's 64 frames (2 s at 30 fps). As in `flex2anim eval`, the
+samples are drawn in turn from the chosen clips long enough for one, as many as there are chosen clips (a
+clip may give two, under other cameras); ``--distinct-clips`` gives one per clip long enough instead.
+``--no-zoom`` and ``--centred-principal-points`` change the samples instead (exactly,
 through their 2D): cameras that keep their first frame's focal length, and principal points at the
 image centre, what the refinement assumes (``flex2anim.evaluation.mocap_eval.without_zoom``,
 ``with_centred_principal_points``): what the refinement would gain if it modelled zoom or the
@@ -30,6 +32,7 @@ from dataclasses import fields
 import numpy as np
 import torch
 
+from flex2anim.data.dataset import clips_with_window
 from flex2anim.evaluation import metrics, suite
 from flex2anim.evaluation.mocap_eval import (
     EvalConfig, load_clips, select_clip_files, setting_samples, with_centred_principal_points, without_zoom,
@@ -63,6 +66,8 @@ def main() -> None:
     parser.add_argument("--moving", action="store_true", help="moving cameras (default: static)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--frames", type=int, default=EvalConfig.frames, help="frames per sample (30 fps)")
+    parser.add_argument("--distinct-clips", action="store_true",
+                        help="one sample per chosen clip long enough (default: as many samples as clips, as the eval draws them)")
     parser.add_argument("--set", dest="settings", action="append", default=[], metavar="NAME=VALUE",
                         help="a RefineOptions field to change (repeatable)")
     parser.add_argument("--per-sample", action="store_true")
@@ -75,12 +80,12 @@ def main() -> None:
     options = RefineOptions(**parse_settings(args.settings))
     config = EvalConfig(views=(args.views,), seed=args.seed, frames=args.frames)
     files = select_clip_files(args.data, args.clips, args.seed)
-    # One sample per clip long enough for a sample (the samples leave shorter ones out).
-    chosen = [(f, c) for f, c in zip(files, load_clips(files)) if (c.num_frames - 1) / c.fps >= (config.frames - 1) / config.fps]
-    if not chosen:
-        parser.error(f"no chosen clip is {config.frames} frames at {config.fps:g} fps long")
-    files, clips = [f for f, _ in chosen], [c for _, c in chosen]
-    samples = setting_samples(clips, args.views, args.noisy, args.moving, config)
+    clips = load_clips(files)
+    file_of = {id(clip): file for file, clip in zip(files, clips)}
+    # The samples are drawn in turn from the clips long enough for one (as `flex2anim eval` draws them).
+    drawn = clips_with_window(clips, config.frames, config.fps)
+    samples = setting_samples(drawn if args.distinct_clips else clips, args.views, args.noisy, args.moving, config)
+    names = [file_of[id(drawn[i % len(drawn)])].name for i in range(len(samples))]
     if args.no_zoom:
         samples = [without_zoom(sample) for sample in samples]
     if args.centred_principal_points:
@@ -103,9 +108,9 @@ def main() -> None:
     print(f"  the network alone: mpjpe {suite.score(network, samples)['mpjpe']:.2f}; the refinement worse than it by more "
           f"than {suite.WORSE_MM:g} mm in {worse} of {len(samples)} samples")
     if args.per_sample:
-        for file, output, sample, toe in zip(files, outputs, samples, toes):
+        for name, output, sample, toe in zip(names, outputs, samples, toes):
             one = suite.score([output], [sample])
-            print(f"  {file.name}: " + ", ".join(f"{key} {one[key]:.2f}" for key in COLUMNS) + f", toes {toe:.1f}, "
+            print(f"  {name}: " + ", ".join(f"{key} {one[key]:.2f}" for key in COLUMNS) + f", toes {toe:.1f}, "
                   + worst_joint(output, sample))
 
 

@@ -1,6 +1,6 @@
 """Whether the refinement beats the network alone, sample by sample and seed by seed: the "FLEX" and
-"FLEX + refinement" rows of `flex2anim eval` (held-out mocap clips, the benchmark's seeded samples, one
-per clip) for several seeds, with how many samples the refinement made worse than the network's own
+"FLEX + refinement" rows of `flex2anim eval` (held-out mocap clips, the benchmark's seeded samples, as many
+as clips, drawn in turn from those long enough) for several seeds, with how many samples the refinement made worse than the network's own
 answer (by more than 1 mm MPJPE; the issue asks that it never do). The page's accuracy tables use one
 seed; this shows how far their comparison of the two holds on others.
 
@@ -51,7 +51,8 @@ def main() -> None:
     start = time.perf_counter()
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         results = list(pool.map(partial(compare, args.data, args.clips), *zip(*jobs)))
-    print(f"{args.clips} clips per seed, one sample each; MPJPE (mm) of the network alone and refined; samples made worse "
+    print(f"{args.clips} samples per seed, drawn in turn from {args.clips} clips (those long enough); MPJPE (mm) of the "
+          "network alone and refined; samples made worse "
           f"than the network by more than {suite.WORSE_MM:g} mm ({time.perf_counter() - start:.0f} s)\n")
     print("| K | setting | seed | network | refined | samples made worse |")
     print("|---:|:---|---:|---:|---:|---:|")

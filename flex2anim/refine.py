@@ -1281,8 +1281,9 @@ def _facing_doubt(turned: np.ndarray, focal: np.ndarray, start_focal: np.ndarray
     view may be turned further (the network misreads a hard view by 50-75 degrees where the views
     agree on the right fit), but not through a focal length (``(K,)`` image units) more than
     :data:`FACING_FOCAL_SIGMAS` prior spreads from its start: a view refitted as seen from far away
-    (or close up) trades its perspective for depth, the way a wrong basin explains it. Nor by more than :data:`FACING_TURN_UNEXPLAINED_DEG` where its median
-    reprojection error (``refined_px``, pixels) is not clearly below the network's own (``raw_px``):
+    (or close up) trades its perspective for depth, the way a wrong basin explains it. Nor by more
+    than :data:`FACING_TURN_UNEXPLAINED_DEG` where its median reprojection error (``refined_px``,
+    pixels) is not clearly below the network's own (``raw_px``):
     a network that read the view back to front misfits its 2D badly; one whose reading the 2D fits
     about as well was right, and the refined camera of that view is a wrong solution (seen on a
     synthetic moving rig: one view turned over 100 degrees, fitted no better than by the network).

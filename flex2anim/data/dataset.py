@@ -41,7 +41,8 @@ from torch.utils.data import DataLoader, Dataset
 from flex2anim.data.clips import DEFAULT_VAL_FRACTION, Clip, build_clip_cache, split_clips
 from flex2anim.data.sample import VIEW_PROBABILITIES, SampleConfig, make_sample
 
-__all__ = ["FlexDataset", "build_clip_cache", "collate", "make_loader", "make_validation_batches", "worker_init_fn"]
+__all__ = ["FlexDataset", "build_clip_cache", "clips_with_window", "collate", "make_loader", "make_validation_batches",
+           "worker_init_fn"]
 
 #: Keys whose padded views are identity rotations / ones instead of zeros.
 _IDENTITY_KEYS = ("root_rotations", "camera_rotations")
@@ -51,6 +52,13 @@ _PER_VIEW_KEYS = frozenset({
     "inputs", "keypoints_px", "image_size", "view_mask", "root_rotations", "root_camera", "root_depth",
     "points_camera", "camera_rotations", "camera_centres", "focal_px", "principal_px",
 })
+
+
+def clips_with_window(clips: Sequence[Clip], window: int, fps: float) -> list[Clip]:
+    """The clips that last a window of ``window`` frames at ``fps`` (a shorter one would hold its last
+    frame: frozen motion), in order; all of them where none does. The samples are drawn from these."""
+    long_enough = [c for c in clips if (c.num_frames - 1) / c.fps >= (window - 1) / fps]
+    return long_enough or list(clips)
 
 
 class FlexDataset(Dataset):
@@ -99,10 +107,7 @@ class FlexDataset(Dataset):
         in_split = split_clips(clips, split, val_fraction)
         if not in_split:
             raise ValueError(f"no clips in split {split!r} (of {len(clips)} clips)")
-        # Clips shorter than a window would hold their last frame (frozen motion): left out,
-        # unless no clip is long enough.
-        long_enough = [c for c in in_split if (c.num_frames - 1) / c.fps >= (window - 1) / fps]
-        self.clips = long_enough or in_split
+        self.clips = clips_with_window(in_split, window, fps)
         self.sources = [labels[id(c)] for c in self.clips]
         if epoch_length < 1:
             raise ValueError(f"epoch_length must be positive, got {epoch_length}")
