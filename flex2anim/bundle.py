@@ -78,6 +78,11 @@ class BundleProblem:
         rate: frames per second (the moving cameras' accelerations).
         principal: ``(K, 2)`` principal points, image units (offsets from the image centre), estimated
             (near 0, :attr:`BundleSettings.principal_sigma`); ``None``: at the centre, held there.
+        view_pairs: ``(P, 2)`` long: pairs of views ``(a, b)`` whose relative rotation is pulled
+            towards ``pair_rotations`` (:attr:`BundleSettings.pair_rotation_sigma`), or ``None``.
+        pair_rotations: ``(P, T, 3, 3)`` where each pair's ``R_a^T R_b`` (camera ``b`` in camera ``a``'s
+            frame) is pulled in each frame.
+        pair_weight: ``(P, T)`` each frame's weight of that pull (0: none).
     """
 
     uv: torch.Tensor
@@ -94,6 +99,9 @@ class BundleProblem:
     moving: torch.Tensor
     rate: float = 30.0
     principal: torch.Tensor | None = None
+    view_pairs: torch.Tensor | None = None
+    pair_rotations: torch.Tensor | None = None
+    pair_weight: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
         views, frames = self.uv.shape[:2]
@@ -121,6 +129,8 @@ class BundleSettings:
         principal_sigma: spread of the principal points around the image centre, image units.
         camera_acceleration_sigma: a moving camera's centre acceleration spread, metres / s^2, and
             its rotation's, radians / s^2.
+        pair_rotation_sigma: spread of a view pair's relative rotation around
+            :attr:`BundleProblem.pair_rotations` in each frame of weight 1, radians.
         free_cameras: the cameras, focal lengths and bones move (else only the points: a triangulation).
         free_focal: the focal lengths move (with ``free_cameras``).
         stages: robust scales, geometric from ``robust_start`` to ``robust_end``.
@@ -136,6 +146,7 @@ class BundleSettings:
     focal_sigma: float
     principal_sigma: float = 0.01
     camera_acceleration_sigma: float = 6.0
+    pair_rotation_sigma: float = 1.0
     free_cameras: bool = True
     free_focal: bool = True
     stages: int = 8
@@ -143,7 +154,7 @@ class BundleSettings:
 
     def __post_init__(self) -> None:
         if min(self.noise, self.robust_start, self.robust_end, self.rigid_sigma, self.point_sigma, self.bone_sigma,
-               self.focal_sigma, self.principal_sigma, self.camera_acceleration_sigma) <= 0:
+               self.focal_sigma, self.principal_sigma, self.camera_acceleration_sigma, self.pair_rotation_sigma) <= 0:
             raise ValueError("bundle adjustment spreads and robust scales must be positive")
         if self.stages < 1 or self.iterations < 0:
             raise ValueError(f"need at least one stage and no negative iterations, got {self.stages}, {self.iterations}")
@@ -234,7 +245,25 @@ def cost(problem: BundleProblem, settings: BundleSettings, robust: float) -> tor
     total = total + ((_log_ratio(problem.focal, problem.prior_focal) / settings.focal_sigma) ** 2).sum()
     if problem.principal is not None:
         total = total + ((problem.principal / settings.principal_sigma) ** 2).sum()
-    return total + _camera_smoothness(problem, settings)
+    return total + _camera_smoothness(problem, settings) + _pair_cost(problem, settings)
+
+
+def pair_residuals(cam_rot: torch.Tensor, view_pairs: torch.Tensor, pair_rotations: torch.Tensor
+                   ) -> tuple[torch.Tensor, torch.Tensor]:
+    """``((P, T, 3) log(N^T R_a^T R_b), (P, T, 3, 3) R_a^T R_b)``, radians, of ``(K, T, 3, 3)``
+    world-from-camera rotations for ``(P, 2)`` view pairs ``(a, b)`` and their ``(P, T, 3, 3)``
+    expected relative rotations ``N``."""
+    a, b = view_pairs.unbind(-1)
+    relative = cam_rot[a].transpose(-1, -2) @ cam_rot[b]
+    return small_matrix_to_rotvec(pair_rotations.transpose(-1, -2) @ relative), relative
+
+
+def _pair_cost(problem: BundleProblem, settings: BundleSettings) -> torch.Tensor:
+    """The view pairs' relative rotation prior (a scalar)."""
+    if problem.view_pairs is None or len(problem.view_pairs) == 0:
+        return problem.points.new_zeros(())
+    residual, _ = pair_residuals(problem.cam_rot, problem.view_pairs, problem.pair_rotations)
+    return (problem.pair_weight * (residual**2).sum(-1)).sum() / settings.pair_rotation_sigma**2
 
 
 def _camera_index(layout: np.ndarray, views: int, parameter: int) -> np.ndarray:
@@ -381,6 +410,21 @@ def _prior_terms(problem: BundleProblem, settings: BundleSettings, layout: np.nd
                 cols.append(c)
                 values.append(v)
                 np.add.at(gradient, at, g)
+    # View pairs: r = log(N^T R_a^T R_b) moves by J_r^-1(r) (d_b - A^T d_a), A = R_a^T R_b.
+    if problem.view_pairs is not None and len(problem.view_pairs):
+        residual, relative = (tensor_to_numpy(x) for x in pair_residuals(problem.cam_rot, problem.view_pairs, problem.pair_rotations))
+        inverse = rotvec_to_inverse_right_jacobian(residual)  # (P, T, 3, 3)
+        scale = np.sqrt(tensor_to_numpy(problem.pair_weight))[..., None, None] / settings.pair_rotation_sigma
+        blocks = np.concatenate([-inverse @ np.swapaxes(relative, -1, -2), inverse], axis=-1) * scale  # (P, T, 3, 6)
+        pairs = problem.view_pairs.cpu().numpy()
+        index = np.concatenate([layout[:, pairs[:, 0, None] * CAMERA_PARAMETERS + np.arange(3)],
+                                layout[:, pairs[:, 1, None] * CAMERA_PARAMETERS + np.arange(3)]], axis=-1)  # (T, P, 6)
+        index = np.swapaxes(index, 0, 1)  # (P, T, 6)
+        hessian = np.einsum("ptdi,ptdj->ptij", blocks, blocks)
+        rows.append(np.broadcast_to(index[..., :, None], hessian.shape).reshape(-1))
+        cols.append(np.broadcast_to(index[..., None, :], hessian.shape).reshape(-1))
+        values.append(hessian.reshape(-1))
+        np.add.at(gradient, index.reshape(-1), np.einsum("ptdi,ptd->pti", blocks, residual * scale[..., 0]).reshape(-1))
     prior = sparse.coo_matrix((np.concatenate(values), (np.concatenate(rows), np.concatenate(cols))), shape=(size, size))
     return prior.tocsr(), gradient
 

@@ -55,7 +55,8 @@ from threadpoolctl import threadpool_limits
 
 from flex2anim.arrays import tensor_to_numpy
 from flex2anim.bundle import (
-    BundleProblem, BundleSettings, adjust, geman_mcclure, point_information, smooth_points, squared_errors, view_information,
+    BundleProblem, BundleSettings, adjust, geman_mcclure, pair_residuals, point_information, smooth_points, squared_errors,
+    view_information,
 )
 from flex2anim.camera import cameras_to_root_tracks, project, root_tracks_to_cameras, world_to_camera
 from flex2anim.cleanup import foot_speeds
@@ -109,6 +110,10 @@ class RefineOptions:
             jitter of the cameras' per-frame poses as well as the detections').
         camera_acceleration_sigma: moving cameras' centre acceleration spread, metres / s^2 (rotation:
             the same number in radians / s^2).
+        pair_rotation_sigma: where a view moves, the calibration holds each pair of views with a moving
+            one near the network's reading of their relative rotation, frame by frame, with this spread
+            in radians (0: not held). A camera posed per frame can fit noisy 2D as well from a wrong
+            basin as from the right one; the network's reading (10-30 degrees off) tells them apart.
         contact_sigma: foot speed spread in contact, metres / s.
         point_tie_depth: the fitted body's joints are held to the calibration stage's as far as each
             view's 2D noise places a point this far (metres) from a camera of focal length 1 (image
@@ -129,6 +134,10 @@ class RefineOptions:
             more easily and the network's reading weighs more; the top of the network's own error
             (2 noisy moving views, seeds 0-2: 68.2, 69.9, 92.5 -> 68.2, 69.9, 80.1 mm; an exact 2-view
             fit that helps turned 25-30 degrees; the real trial's pairs at most 15).
+        max_pair_deviation_deg: where a view moves, the result is rejected when a pair of views (one
+            moving) is turned relative to each other by more than this from the network's reading
+            (median over frames): a camera posed per frame lets a wrong solution fit the 2D within its
+            noise (on 52 + 31 synthetic samples every fit past 45 degrees was worse than the network's answer).
         max_pose_change_mm: the result is rejected when its body's pose differs from the network's
             by more than this (mean joint distance, each frame aligned by a similarity), or by more
             than ``pose_change_gain`` times the network's own 2D misfit at the body where that is
@@ -161,6 +170,8 @@ class RefineOptions:
     moving_point_acceleration_sigma: float = 6.0
     output_acceleration_sigma: float = 8.0
     camera_acceleration_sigma: float = 6.0
+    pair_rotation_sigma: float = 0.5
+    max_pair_deviation_deg: float = 45.0
     contact_sigma: float = 0.1
     point_tie_depth: float = 2.5
     point_tie_gain: float = 5.0
@@ -656,7 +667,7 @@ def _bundle_adjusted(problem: _Problem, start: torch.Tensor, options: RefineOpti
         uv=f64(problem.uv), weight=f64(problem.weight), points=f64(start), prior_points=f64(start),
         cam_rot=f64(problem.cam_rot0).expand(views, frames, 3, 3), cam_pos=f64(problem.cam_pos0).expand(views, frames, 3),
         focal=f64(problem.focal0), lengths=lengths, prior_lengths=lengths, prior_focal=f64(problem.focal0), pairs=rigid,
-        moving=problem.moving.clone(), rate=problem.fps,
+        moving=problem.moving.clone(), rate=problem.fps, **_pair_prior(problem, options),
         principal=torch.zeros(views, 2, dtype=torch.float64, device=start.device) if principal and free_cameras else None,
     )
     # A refit with the principal points starts from a calibration: a short schedule at small robust scales.
@@ -668,6 +679,7 @@ def _bundle_adjusted(problem: _Problem, start: torch.Tensor, options: RefineOpti
         # (The principal points' spread counts only where they are estimated; the settings want it positive.)
         focal_sigma=options.focal_prior_sigma, principal_sigma=options.principal_sigma or 1.0,
         camera_acceleration_sigma=options.camera_acceleration_sigma,
+        pair_rotation_sigma=options.pair_rotation_sigma or 1.0,
         free_cameras=free_cameras, free_focal=not options.focal_fixed,
         stages=_PRINCIPAL_STAGES if refit else _BUNDLE_STAGES if free_cameras else _TRIANGULATION_STAGES,
         iterations=_BUNDLE_STEPS if free_cameras else _TRIANGULATION_STEPS,
@@ -701,6 +713,23 @@ def _bundle_adjusted(problem: _Problem, start: torch.Tensor, options: RefineOpti
     centre = None if solved.principal is None else solved.principal.to(dtype)
     return (cam_rot.to(dtype), cam_pos.to(dtype), solved.focal.to(dtype), bones, solved.points.to(dtype), precision.to(dtype),
             tie.to(dtype), centre)
+
+
+def _pair_prior(problem: _Problem, options: RefineOptions) -> dict[str, torch.Tensor]:
+    """The bundle's view-pair rotation prior where some view moves: every pair with a moving view
+    pulled towards the network's reading of their relative rotation in each frame (``Q_a Q_b^T``
+    of the roots ``Q`` in the two cameras), weighted by both frames' reliability; empty where no
+    view moves or the prior is off (``options.pair_rotation_sigma`` 0)."""
+    moving = tensor_to_numpy(problem.moving).astype(bool)
+    views = len(moving)
+    pairs = [(a, b) for a in range(views) for b in range(a + 1, views) if moving[a] or moving[b]]
+    if not options.pair_rotation_sigma or not pairs:
+        return {}
+    index = torch.as_tensor(pairs, device=problem.uv.device)
+    q = problem.net_root_cam.double()
+    a, b = index.unbind(-1)
+    reliable = problem.net_reliable.double()
+    return {"view_pairs": index, "pair_rotations": q[a] @ q[b].transpose(-1, -2), "pair_weight": reliable[a] * reliable[b]}
 
 
 #: A view agrees with a joint's position when it sees it within this many noise spreads.
@@ -1163,6 +1192,8 @@ def _refine(
     changed = _pose_change_mm(out["local"], bones, network)
     allowed = max(options.max_pose_change_mm,
                   options.pose_change_gain * _network_misfit_mm(network, raw_px, start_focal, pixel_scale))
+    if doubt is None and moving.any():
+        doubt = _pair_doubt(root_cam_rot, network, moving, flagged, options)
     if doubt is None and not changed <= allowed:
         doubt = (f"its pose differs from the network's by {changed:.0f} mm on average (each frame aligned), more "
                  "than the network's own errors explain (a wrong solution?)")
@@ -1308,10 +1339,45 @@ def _facing_doubt(turned: np.ndarray, focal: np.ndarray, start_focal: np.ndarray
     return None
 
 
+def _pair_doubt(root_rotations: np.ndarray, network: NetworkAnswer, moving: np.ndarray, flagged: Sequence[int],
+                options: RefineOptions) -> str | None:
+    """Why refined cameras, some moving, contradict the network's reading of the views, or ``None``:
+    a pair of views (one moving, neither flagged) whose relative rotation (``Q_a Q_b^T`` of the
+    ``(K, T, 3, 3)`` roots in the cameras) is more than ``options.max_pair_deviation_deg`` from the
+    network's, median over the frames both read reliably, but no more than
+    :data:`FACING_TURN_UNEXPLAINED_DEG` (the network's errors are 10-30 degrees, or a view read back to
+    front, which :func:`_facing_doubt` judges)."""
+    views = len(moving)
+    worst, which = 0.0, (0, 0)
+    for a in range(views):
+        for b in range(a + 1, views):
+            if not (moving[a] or moving[b]) or a in flagged or b in flagged:
+                continue
+            both = network.reliable[a] & network.reliable[b]
+            if not both.any():
+                continue
+            refined = root_rotations[a][both] @ np.swapaxes(root_rotations[b][both], -1, -2)
+            read = network.root_rotations[a][both] @ np.swapaxes(network.root_rotations[b][both], -1, -2)
+            angle = float(np.median(rotation_angle_deg(refined.astype(np.float64), read.astype(np.float64))))
+            if worst < angle <= FACING_TURN_UNEXPLAINED_DEG:
+                worst, which = angle, (a, b)
+    if worst <= options.max_pair_deviation_deg:
+        return None
+    return (f"view {which[1]}'s camera is turned {worst:.0f} degrees from where the network's reading puts it relative to view "
+            f"{which[0]}'s (a camera posed per frame in a wrong solution?)")
+
+
 def _calibration_cost(problem: _Problem, options: RefineOptions) -> float:
-    """The robust reprojection cost of a calibration stage's joints at the final robust scale."""
+    """The robust reprojection cost of a calibration stage's joints at the final robust scale, plus
+    (where a view moves) the view pairs' rotation prior in the same units (:func:`_pair_prior`)."""
     squared = torch.as_tensor(_point_residuals(problem))
-    return float((problem.weight.double().cpu() * geman_mcclure(squared, options.robust_end)).sum())
+    total = float((problem.weight.double().cpu() * geman_mcclure(squared, options.robust_end)).sum())
+    pairs = _pair_prior(problem, options)
+    if pairs:
+        rotations = problem.cam_rot0.double().expand(-1, problem.uv.shape[1], 3, 3)
+        residual, _ = pair_residuals(rotations, pairs["view_pairs"], pairs["pair_rotations"])
+        total += float((pairs["pair_weight"] * (residual**2).sum(-1)).sum()) * (options.noise_px / options.pair_rotation_sigma) ** 2
+    return total
 
 
 def _point_residuals(problem: _Problem) -> np.ndarray:

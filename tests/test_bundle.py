@@ -72,10 +72,21 @@ def _relative_angles_deg(rot: torch.Tensor, truth: torch.Tensor) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(cos.numpy(), -1, 1)))
 
 
+def _with_pairs(problem: BundleProblem, seed: int = 5) -> BundleProblem:
+    """The problem with every pair of views pulled towards random relative rotations, random weights."""
+    rng = np.random.default_rng(seed)
+    pairs = torch.tensor([(a, b) for a in range(VIEWS) for b in range(a + 1, VIEWS)])
+    targets = rotvec_to_matrix(torch.as_tensor(rng.normal(0, 0.6, (len(pairs), FRAMES, 3))))
+    return replace(problem, view_pairs=pairs, pair_rotations=targets, pair_weight=torch.as_tensor(rng.uniform(size=(len(pairs), FRAMES))))
+
+
+@pytest.mark.parametrize("paired", [False, True])
 @pytest.mark.parametrize("principal", [False, True])
 @pytest.mark.parametrize("moving", [(), (1, 3)])
-def test_normal_equations_gradient_matches_autograd(moving: tuple[int, ...], principal: bool) -> None:
+def test_normal_equations_gradient_matches_autograd(moving: tuple[int, ...], principal: bool, paired: bool) -> None:
     problem, *_ = _problem(1, noise=0.004, moving=moving)
+    if paired:
+        problem = _with_pairs(problem)
     # Moving views start off their smooth path (the acceleration terms count).
     wobble = torch.as_tensor(np.random.default_rng(9).normal(0, 0.02, (VIEWS, FRAMES, 3)))
     still = ~problem.moving[:, None, None]
@@ -179,6 +190,23 @@ def test_moving_cameras_are_followed_frame_by_frame() -> None:
     np.testing.assert_allclose(solved.focal.numpy(), truth_focal.numpy(), rtol=2e-2)
     # The static views keep one pose.
     assert torch.equal(solved.cam_rot[0], solved.cam_rot[0, :1].expand(FRAMES, 3, 3))
+
+
+def test_the_view_pair_prior_holds_moving_cameras_to_the_relative_rotations_it_is_given() -> None:
+    problem, _, truth_rot, _ = _problem(6, noise=0.01, moving=(1, 3))  # ~19 px at 1920
+    settings = replace(SETTINGS, camera_acceleration_sigma=30.0)
+    pairs = torch.tensor([(0, 1), (0, 3), (1, 2), (2, 3)])
+    truth = truth_rot[pairs[:, 0]].transpose(-1, -2) @ truth_rot[pairs[:, 1]]
+    told = replace(problem, view_pairs=pairs, pair_rotations=truth, pair_weight=torch.ones(len(pairs), FRAMES, dtype=torch.float64))
+    alone = _relative_angles_deg(adjust(problem, settings).cam_rot, truth_rot)[[1, 3]]
+    held = _relative_angles_deg(adjust(told, replace(settings, pair_rotation_sigma=0.02)).cam_rot, truth_rot)[[1, 3]]
+    # Told the truth within about a degree per frame, the moving views follow it more closely than the noisy 2D alone.
+    assert held.mean() < 0.5 * alone.mean(), (held.mean(), alone.mean())
+    # Told view 1 is turned 20 degrees from where it is (relative to view 0), firmly, it follows.
+    off = rotvec_to_matrix(torch.tensor([0.0, np.radians(20.0), 0.0], dtype=torch.float64))
+    misled = adjust(replace(told, view_pairs=pairs[:1], pair_rotations=truth[:1] @ off, pair_weight=told.pair_weight[:1]),
+                    replace(settings, pair_rotation_sigma=1e-3))
+    assert abs(_relative_angles_deg(misled.cam_rot, truth_rot)[1].mean() - 20.0) < 2.0
 
 
 def test_held_parameters_do_not_move() -> None:

@@ -19,7 +19,7 @@ from flex2anim.evaluation.synthetic import synthetic_sample
 from flex2anim.inference import RunOptions, image_unit_keypoints, reconstruct_joints
 from flex2anim.contact_evidence import FLOOR_HEIGHT_NOISE, contacts_given_measurements
 from flex2anim.refine import (
-    NetworkAnswer, RefineOptions, _facing_doubt, _hat_basis, _pose_change_mm, _same_cameras, _smoothed_output, _up_hint,
+    NetworkAnswer, RefineOptions, _facing_doubt, _pair_doubt, _hat_basis, _pose_change_mm, _same_cameras, _smoothed_output, _up_hint,
     body_points,
     refine,
 )
@@ -366,6 +366,29 @@ def test_two_views_are_held_closer_to_the_networks_facing() -> None:
     two = _facing_doubt(np.array([36.0, 30.0]), np.ones(2), np.ones(2), np.full(2, 8.0), np.full(2, 30.0), options)
     assert two is not None and "faces the cameras 33 degrees" in two
     assert _facing_doubt(np.array([24.0, 18.0]), np.ones(2), np.ones(2), np.full(2, 8.0), np.full(2, 30.0), options) is None
+
+
+def test_a_moving_camera_turned_from_the_networks_reading_of_the_pair_is_a_wrong_solution() -> None:
+    """Refined cameras whose relative rotation is 50 degrees from the network's reading of a pair with a
+    moving view are refused; 30 degrees, a pair of static views, a flagged view, or a view read back to
+    front (160 degrees, judged by the facing test) pass."""
+    rng = np.random.default_rng(3)
+    roots = rotvec_to_matrix(torch.as_tensor(rng.normal(0, 0.8, (3, FRAMES, 3)))).numpy()
+    answer = NetworkAnswer(np.tile(np.eye(3), (FRAMES, 22, 1, 1)), np.full(15, 0.3), roots, np.zeros((3, FRAMES, 3)),
+                           np.zeros((FRAMES, 2)), np.ones((3, FRAMES), dtype=bool))
+
+    def turned(view: int, degrees: float) -> np.ndarray:
+        out = roots.copy()
+        out[view] = rotvec_to_matrix(torch.tensor([0.0, np.radians(degrees), 0.0], dtype=torch.float64)).numpy() @ roots[view]
+        return out
+
+    options, moving = RefineOptions(), np.array([False, True, False])
+    doubt = _pair_doubt(turned(1, 50.0), answer, moving, [], options)
+    assert doubt is not None and "turned 50 degrees" in doubt
+    assert _pair_doubt(turned(1, 30.0), answer, moving, [], options) is None
+    assert _pair_doubt(turned(1, 50.0), answer, np.zeros(3, dtype=bool), [], options) is None
+    assert _pair_doubt(turned(1, 50.0), answer, moving, [1], options) is None
+    assert _pair_doubt(turned(1, 160.0), answer, moving, [], options) is None
 
 
 def test_one_view_turned_far_from_a_reading_that_fits_it_as_well_is_a_wrong_solution() -> None:
