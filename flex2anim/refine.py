@@ -137,7 +137,9 @@ class RefineOptions:
         max_pair_deviation_deg: where a view moves, the result is rejected when a pair of views (one
             moving) is turned relative to each other by more than this from the network's reading
             (median over frames): a camera posed per frame lets a wrong solution fit the 2D within its
-            noise (on 52 + 31 synthetic samples every fit past 45 degrees was worse than the network's answer).
+            noise (over 52 + 31 synthetic samples, seed 0, every fit 45 degrees or more from the reading
+            relative to view 0 was worse than the network's answer; with ``pair_rotation_sigma`` 0 it
+            refused one good fit of the page's samples, where the network was 115 mm off).
         max_pose_change_mm: the result is rejected when its body's pose differs from the network's
             by more than this (mean joint distance, each frame aligned by a similarity), or by more
             than ``pose_change_gain`` times the network's own 2D misfit at the body where that is
