@@ -258,12 +258,19 @@ def pair_residuals(cam_rot: torch.Tensor, view_pairs: torch.Tensor, pair_rotatio
     return small_matrix_to_rotvec(pair_rotations.transpose(-1, -2) @ relative), relative
 
 
+def pair_cost(cam_rot: torch.Tensor, view_pairs: torch.Tensor, pair_rotations: torch.Tensor,
+              pair_weight: torch.Tensor) -> torch.Tensor:
+    """The view pairs' weighted squared rotation residuals (:func:`pair_residuals`; ``(P, T)``
+    ``pair_weight``) summed, radians^2 (a scalar, before the prior's spread)."""
+    residual, _ = pair_residuals(cam_rot, view_pairs, pair_rotations)
+    return (pair_weight * (residual**2).sum(-1)).sum()
+
+
 def _pair_cost(problem: BundleProblem, settings: BundleSettings) -> torch.Tensor:
     """The view pairs' relative rotation prior (a scalar)."""
     if problem.view_pairs is None or len(problem.view_pairs) == 0:
         return problem.points.new_zeros(())
-    residual, _ = pair_residuals(problem.cam_rot, problem.view_pairs, problem.pair_rotations)
-    return (problem.pair_weight * (residual**2).sum(-1)).sum() / settings.pair_rotation_sigma**2
+    return pair_cost(problem.cam_rot, problem.view_pairs, problem.pair_rotations, problem.pair_weight) / settings.pair_rotation_sigma**2
 
 
 def _camera_index(layout: np.ndarray, views: int, parameter: int) -> np.ndarray:

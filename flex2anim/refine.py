@@ -55,7 +55,7 @@ from threadpoolctl import threadpool_limits
 
 from flex2anim.arrays import tensor_to_numpy
 from flex2anim.bundle import (
-    BundleProblem, BundleSettings, adjust, geman_mcclure, pair_residuals, point_information, smooth_points, squared_errors,
+    BundleProblem, BundleSettings, adjust, geman_mcclure, pair_cost, point_information, smooth_points, squared_errors,
     view_information,
 )
 from flex2anim.camera import cameras_to_root_tracks, project, root_tracks_to_cameras, world_to_camera
@@ -722,16 +722,27 @@ def _pair_prior(problem: _Problem, options: RefineOptions) -> dict[str, torch.Te
     pulled towards the network's reading of their relative rotation in each frame (``Q_a Q_b^T``
     of the roots ``Q`` in the two cameras), weighted by both frames' reliability; empty where no
     view moves or the prior is off (``options.pair_rotation_sigma`` 0)."""
-    moving = tensor_to_numpy(problem.moving).astype(bool)
-    views = len(moving)
-    pairs = [(a, b) for a in range(views) for b in range(a + 1, views) if moving[a] or moving[b]]
+    pairs = _moving_pairs(tensor_to_numpy(problem.moving).astype(bool))
     if not options.pair_rotation_sigma or not pairs:
         return {}
     index = torch.as_tensor(pairs, device=problem.uv.device)
-    q = problem.net_root_cam.double()
     a, b = index.unbind(-1)
     reliable = problem.net_reliable.double()
-    return {"view_pairs": index, "pair_rotations": q[a] @ q[b].transpose(-1, -2), "pair_weight": reliable[a] * reliable[b]}
+    return {"view_pairs": index, "pair_rotations": _relative_rotations(problem.net_root_cam.double(), index),
+            "pair_weight": reliable[a] * reliable[b]}
+
+
+def _moving_pairs(moving: np.ndarray, left_out: Sequence[int] = ()) -> list[tuple[int, int]]:
+    """The pairs ``(a, b)``, ``a < b``, of views with at least one of ``(K,)`` ``moving``, neither in ``left_out``."""
+    views = [k for k in range(len(moving)) if k not in left_out]
+    return [(a, b) for i, a in enumerate(views) for b in views[i + 1:] if moving[a] or moving[b]]
+
+
+def _relative_rotations(root_rotations: torch.Tensor, pairs: torch.Tensor) -> torch.Tensor:
+    """``(P, T, 3, 3)`` camera ``b`` in camera ``a``'s frame, ``Q_a Q_b^T``, from ``(K, T, 3, 3)`` roots
+    ``Q`` in the cameras, for ``(P, 2)`` pairs."""
+    a, b = pairs.unbind(-1)
+    return root_rotations[a] @ root_rotations[b].transpose(-1, -2)
 
 
 #: A view agrees with a joint's position when it sees it within this many noise spreads.
@@ -1349,23 +1360,21 @@ def _pair_doubt(root_rotations: np.ndarray, network: NetworkAnswer, moving: np.n
     network's, median over the frames both read reliably, but no more than
     :data:`FACING_TURN_UNEXPLAINED_DEG` (the network's errors are 10-30 degrees, or a view read back to
     front, which :func:`_facing_doubt` judges)."""
-    views = len(moving)
-    worst, which = 0.0, (0, 0)
-    for a in range(views):
-        for b in range(a + 1, views):
-            if not (moving[a] or moving[b]) or a in flagged or b in flagged:
-                continue
-            both = network.reliable[a] & network.reliable[b]
-            if not both.any():
-                continue
-            refined = root_rotations[a][both] @ np.swapaxes(root_rotations[b][both], -1, -2)
-            read = network.root_rotations[a][both] @ np.swapaxes(network.root_rotations[b][both], -1, -2)
-            angle = float(np.median(rotation_angle_deg(refined.astype(np.float64), read.astype(np.float64))))
-            if worst < angle <= FACING_TURN_UNEXPLAINED_DEG:
-                worst, which = angle, (a, b)
-    if worst <= options.max_pair_deviation_deg:
+    pairs = _moving_pairs(moving, flagged)
+    if not pairs:
         return None
-    return (f"view {which[1]}'s camera is turned {worst:.0f} degrees from where the network's reading puts it relative to view "
+    index = torch.as_tensor(pairs)
+    refined = _relative_rotations(torch.as_tensor(root_rotations, dtype=torch.float64), index).numpy()
+    read = _relative_rotations(torch.as_tensor(network.root_rotations, dtype=torch.float64), index).numpy()
+    angles = rotation_angle_deg(refined, read)  # (P, T)
+    both = network.reliable[index[:, 0]] & network.reliable[index[:, 1]]
+    medians = np.array([np.median(angle[use]) if use.any() else 0.0 for angle, use in zip(angles, both)])
+    medians[medians > FACING_TURN_UNEXPLAINED_DEG] = 0.0
+    worst = int(np.argmax(medians))
+    if medians[worst] <= options.max_pair_deviation_deg:
+        return None
+    which = pairs[worst]
+    return (f"view {which[1]}'s camera is turned {medians[worst]:.0f} degrees from where the network's reading puts it relative to view "
             f"{which[0]}'s (a camera posed per frame in a wrong solution?)")
 
 
@@ -1377,8 +1386,7 @@ def _calibration_cost(problem: _Problem, options: RefineOptions) -> float:
     pairs = _pair_prior(problem, options)
     if pairs:
         rotations = problem.cam_rot0.double().expand(-1, problem.uv.shape[1], 3, 3)
-        residual, _ = pair_residuals(rotations, pairs["view_pairs"], pairs["pair_rotations"])
-        total += float((pairs["pair_weight"] * (residual**2).sum(-1)).sum()) * (options.noise_px / options.pair_rotation_sigma) ** 2
+        total += float(pair_cost(rotations, **pairs)) * (options.noise_px / options.pair_rotation_sigma) ** 2
     return total
 
 
