@@ -223,18 +223,23 @@ def main() -> None:
         print(f"  {label}: found {', '.join(f'{o * fps:+.1f}' for o in offsets)}; errors "
               f"{', '.join(f'{e:+.1f}' for e in errors)}; confidence {', '.join(f'{c:.2f}' for c in confidence)}; "
               f"{'all within 1 frame' if np.all(np.abs(errors) <= 1) else 'NOT all within 1 frame'}")
+    delays = [detector_delay(keypoints_to_input_joints(to_openpose_pixels(detections[c], *mapping[c]), "mediapipe33"),
+                             keypoints_to_input_joints(v.keypoints, "body25b"), openpose.fps) for c, v in zip(CAMERAS, openpose.views)]
+    # MediaPipe's own delay differs between cameras; what the sync should find is the cut less that
+    # difference (a view whose detections trail by d frames more looks as if it had started d earlier).
+    lag = np.array([d for d, _ in delays]) - delays[0][0]
     sets = cut_sets(10)
     print(f"  {len(sets)} cut sets ({CUTS} with and without the 30 fps view, then 10 seeded random ones, "
           "cuts 0-24 frames, cam03 at 30 fps one time in two): the largest error of each set (frames)")
-    for label, views, layout in sources:
+    for label, views, layout in (*sources, ("MediaPipe, swaps undone, against the cuts less its delays", sources[-1][1],
+                                            sources[-1][2])):
         worst = []
         for cuts, halve in sets:
             offsets, _, fps = estimate_offsets(cut_tracks(views, cuts, halve), layout)
-            worst.append(float(np.max(np.abs(offsets * fps - np.array(cuts)))))
+            expected = np.array(cuts) - (lag if label.endswith("delays") else 0.0)
+            worst.append(float(np.max(np.abs(offsets * fps - expected))))
         print(f"  {label}: {' '.join(f'{w:.1f}' for w in worst)}; {sum(w <= 1 for w in worst)} of {len(sets)} sets "
               f"all within 1 frame, largest error {max(worst):.1f}")
-    delays = [detector_delay(keypoints_to_input_joints(to_openpose_pixels(detections[c], *mapping[c]), "mediapipe33"),
-                             keypoints_to_input_joints(v.keypoints, "body25b"), openpose.fps) for c, v in zip(CAMERAS, openpose.views)]
     print("  MediaPipe (swaps undone) trails OpenPose in the same camera by: "
           + ", ".join(f"{c} {d:+.2f} frames ({r:.1f} px left)" for c, (d, r) in zip(CAMERAS, delays)))
 

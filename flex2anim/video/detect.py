@@ -50,7 +50,10 @@ class Detector(Protocol):
 
 
 class MediaPipePose:
-    """MediaPipe Pose (legacy ``solutions.pose``), model complexity 1 (the shipped "full" model).
+    """MediaPipe Pose (legacy ``solutions.pose``), model complexity 1 (the shipped "full" model),
+    without its landmark smoothing: the project smooths in 3D, where all views count, and on the
+    Pose2Sim demo's videos the unsmoothed landmarks are closer to OpenPose's joints in every camera
+    and reconstruct closer to the reference (``benchmarks/video_detection.py``; docs/video.md).
 
     Args:
         min_detection_confidence: person detector threshold.
@@ -75,7 +78,7 @@ class MediaPipePose:
         from mediapipe.python.solutions import pose as mp_pose
 
         settings = dict(model_complexity=1, min_detection_confidence=self.min_detection_confidence)
-        with mp_pose.Pose(static_image_mode=False, smooth_landmarks=True,
+        with mp_pose.Pose(static_image_mode=False, smooth_landmarks=False,
                           min_tracking_confidence=self.min_tracking_confidence, **settings) as tracker, \
                 mp_pose.Pose(static_image_mode=True, **settings) as single:
             keypoints = follow_subject(
