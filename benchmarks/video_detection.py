@@ -53,11 +53,11 @@ from flex2anim.evaluation.pose2sim import (  # noqa: E402
     LIMB_INPUT, demo_folder, flex_limb_points, flex_refined_limb_points, limb_reference, limb_scores, read_calibration,
     read_trc, triangulate_calibrated,
 )
+from flex2anim.evaluation.timing import detector_delay  # noqa: E402
 from flex2anim.keypoints import load_keypoints  # noqa: E402
 from flex2anim.keypoints.layouts import LAYOUTS, mirror_indices  # noqa: E402
 from flex2anim.keypoints.mapping import keypoints_to_input_joints  # noqa: E402
 from flex2anim.keypoints.swaps import fix_left_right_swaps  # noqa: E402
-from flex2anim.resample import resample_at_times  # noqa: E402
 from flex2anim.sync import Track, estimate_offsets  # noqa: E402
 from flex2anim.video.decode import probe_video, read_ahead, read_frame_at, read_frames  # noqa: E402
 from flex2anim.video.detect import MediaPipePose  # noqa: E402
@@ -107,22 +107,6 @@ def cut_tracks(views: list[tuple[str, np.ndarray, int, int]], cuts: tuple[int, .
         else:
             tracks.append(Track(name, kp[cuts[k]:cuts[k] + length], 60.0, w, h))
     return tracks
-
-
-def detector_delay(ours: np.ndarray, theirs: np.ndarray, fps: float) -> tuple[float, float]:
-    """``(delay, residual)``: the shift ``d`` (frames, 0.05 steps within +-3) for which ``(T, 19, 3)``
-    input joints ``ours[t]`` best match ``theirs`` at ``t - d`` (each joint's mean difference removed:
-    the detectors place joints differently), and the median remaining distance (pixels)."""
-    t = np.arange(10, len(ours) - 10)
-    best = (0.0, np.inf)
-    for shift in np.linspace(-3, 3, 121):
-        other = resample_at_times(theirs, fps, (t - shift) / fps)
-        both = (ours[t, :, 2] > 0) & (other[..., 2] > 0)
-        gap = np.where(both[..., None], ours[t, :, :2] - other[..., :2], np.nan)
-        residual = float(np.nanmedian(np.linalg.norm(gap - np.nanmean(gap, axis=0), axis=-1)))
-        if residual < best[1]:
-            best = (float(shift), residual)
-    return best
 
 
 def cut_sets(count: int, seed: int = 0) -> list[tuple[tuple[int, ...], bool]]:

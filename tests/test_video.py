@@ -191,20 +191,30 @@ def test_sync_with_a_view_labelled_mirrored_throughout(associated, mirrored) -> 
     assert np.all(np.abs(np.array(result.offsets) * 60.0 - np.array(cuts)) <= 1.0), result.offsets
 
 
-#: How far (frames at 60 fps) auto sync may be off on MediaPipe's own detections of the demo: not
-#: the +-1 frame of OpenPose's (docs/video.md#synchronisation says why; the swaps left in, cam02
-#: comes out 3 frames off).
-MEDIAPIPE_SYNC_TOLERANCE = 1.5
+@pytest.fixture(scope="session")
+def mediapipe_delays(detections, associated) -> np.ndarray:
+    """``(4,)`` how many frames MediaPipe's detections trail OpenPose's in each camera, less cam01's."""
+    from flex2anim.evaluation.timing import detector_delay
+    from flex2anim.keypoints.mapping import keypoints_to_input_joints
+
+    widths = {"cam01": 1080, "cam02": 1080, "cam03": 1088, "cam04": 1088}
+    delays = np.array([detector_delay(keypoints_to_input_joints(_scale_to_openpose(detections[c], widths[c]), "mediapipe33"),
+                                      keypoints_to_input_joints(v.keypoints, associated.layout), 60.0)[0]
+                       for c, v in zip(CAMERAS, associated.views)])
+    return delays - delays[0]
 
 
 @pytest.mark.parametrize("cuts", [(0, 7, 13, 22), (0, 21, 15, 12), (0, 2, 7, 12)])
-def test_sync_on_mediapipe_detections(detections, cuts) -> None:
+def test_sync_on_mediapipe_detections(detections, mediapipe_delays, cuts) -> None:
     """MediaPipe's detections (swaps undone) of the four demo videos cut at known offsets, cam03
-    resampled 60 -> 30 fps: every offset comes back within :data:`MEDIAPIPE_SYNC_TOLERANCE`."""
+    resampled 60 -> 30 fps: every offset comes back within a frame of the cut less the camera's
+    detector delay (relative to cam01's: a view whose detections trail more looks as if it had
+    started earlier; docs/video.md#synchronisation), and within 1.5 frames of the cut itself."""
     views = [(name, detections[name], 1080 if name in ("cam01", "cam02") else 1088, 1920) for name in CAMERAS]
     result = synchronise(_cut_tracks(views, cuts, 100 - max(cuts)), "mediapipe33", "auto")
-    errors = np.array(result.offsets) * 60.0 - np.array(cuts)
-    assert np.all(np.abs(errors) <= MEDIAPIPE_SYNC_TOLERANCE), errors
+    found = np.array(result.offsets) * 60.0
+    assert np.all(np.abs(found - (np.array(cuts) - mediapipe_delays)) <= 1.0), (found, mediapipe_delays)
+    assert np.all(np.abs(found - np.array(cuts)) <= 1.5), found
 
 
 def test_sync_given_offsets_and_frames_suffix(associated) -> None:
