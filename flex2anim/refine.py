@@ -134,6 +134,13 @@ class RefineOptions:
             more easily and the network's reading weighs more; the top of the network's own error
             (2 noisy moving views, seeds 0-2: 68.2, 69.9, 92.5 -> 68.2, 69.9, 80.1 mm; an exact 2-view
             fit that helps turned 25-30 degrees; the real trial's pairs at most 15).
+        two_view_moving_fit: where the clip has two views and one of them moves, the result is kept only
+            if its median reprojection error is at most this share of the expected noise (``noise_px``):
+            one camera posed per frame against one other view fits noisy 2D within its noise from a
+            wrong pair of cameras as well as from the right one (52 noisy moving synthetic samples: the
+            11 such fits kept lost 11.7 mm on average against the network, 8 of them worse, all at 0.7
+            noise or more), while precise 2D pins them (exact 2D: 22 of 27 better, all but 5 within half
+            the noise).
         max_pair_deviation_deg: where a view moves, the result is rejected when a pair of views (one
             moving) is turned relative to each other by more than this from the network's reading
             (median over frames): a camera posed per frame lets a wrong solution fit the 2D within its
@@ -180,6 +187,7 @@ class RefineOptions:
     bad_view_ratio: float = 3.0
     max_root_deviation_deg: float = 40.0
     two_view_root_deviation_deg: float = 30.0
+    two_view_moving_fit: float = 0.5
     max_pose_change_mm: float = 100.0
     pose_change_gain: float = 1.5
     accept_ratio: float = 0.8
@@ -1192,16 +1200,19 @@ def _refine(
     squared = _squared_from_tracks(out["local"], bones, root_cam_rot, root_cam_pos, focal, uv)
     refined_px = _medians_px(squared, confidence * view_weight[:, None, None], pixel_scale)
     usable = [k for k in range(views) if k not in flagged and np.isfinite(raw_px[k]) and np.isfinite(refined_px[k])]
-    fits = False
+    fits, doubt = False, None
     if usable:
         # Better than the network by a margin, or within the expected noise: a fit that gains little
         # in 2D while estimating every camera has more ways to be wrong than to be right.
         refined_med, raw_med = float(np.median(refined_px[usable])), float(np.median(raw_px[usable]))
         noise = options.noise_px * float(np.median(np.asarray(pixel_scale)[usable]))
         fits = refined_med <= raw_med and (refined_med <= options.accept_ratio * raw_med or refined_med <= noise)
+        if fits and views == 2 and moving.any() and refined_med > options.two_view_moving_fit * noise:
+            doubt = (f"two views with one moving fit only to {refined_med:.1f} px, not well within the expected noise "
+                     f"({noise:.0f} px): a camera posed per frame fits such 2D from a wrong pair of cameras as well")
     turned = _root_deviation_deg(root_cam_rot, network.root_rotations, network.reliable)
     turned[flagged] = np.nan
-    doubt = _facing_doubt(turned, focal, start_focal, refined_px, raw_px, options)
+    doubt = doubt or _facing_doubt(turned, focal, start_focal, refined_px, raw_px, options)
     changed = _pose_change_mm(out["local"], bones, network)
     allowed = max(options.max_pose_change_mm,
                   options.pose_change_gain * _network_misfit_mm(network, raw_px, start_focal, pixel_scale))

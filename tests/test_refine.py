@@ -473,6 +473,27 @@ def test_a_moving_view_is_found_and_followed() -> None:
     assert np.all(result.reprojection_px < 3.0)
 
 
+def test_two_views_with_a_moving_one_are_refined_only_where_the_2d_pins_them() -> None:
+    """Two views, view 1 circling the subject: with exact 2D the fit is kept (it explains the views far
+    within the expected noise); with detector-like noise it is refused, however well it fits (a camera
+    posed per frame fits such 2D from a wrong pair of cameras as well as from the right one)."""
+    sample, truth, focal = _truth(8, views=2, orbit={1: 25.0})
+    size = sample["image_size"].astype(np.float64)
+    start = _perturbed(truth, np.random.default_rng(9), 4.0)
+    options = RefineOptions(rig=("static", "moving"), focal_fixed=True)
+    exact = image_unit_keypoints(sample["keypoints_px"], size[:, 0], size[:, 1])
+    kept = refine(start, exact, size.max(-1), 30.0, focal, 0, options)
+    assert kept.refined, kept.notes
+    noisy_px = sample["keypoints_px"].copy()
+    noisy_px[..., :2] += np.random.default_rng(2).normal(0.0, 8.0, noisy_px[..., :2].shape)  # pixels, at 1920
+    noisy = image_unit_keypoints(noisy_px, size[:, 0], size[:, 1])
+    refused = refine(start, noisy, size.max(-1), 30.0, focal, 0, options)
+    assert not refused.refined
+    assert any("two views with one moving fit only to" in note for note in refused.notes), refused.notes
+    looser = refine(start, noisy, size.max(-1), 30.0, focal, 0, replace(options, two_view_moving_fit=10.0))
+    assert looser.refined, looser.notes  # the same fit, kept without the rule
+
+
 def test_one_view_is_not_refined_and_no_refine_is_the_raw_pipeline() -> None:
     sample, _, focal = _truth(6, views=1)
     size = sample["image_size"].astype(np.float64)
