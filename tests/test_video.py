@@ -209,11 +209,13 @@ def test_sync_on_mediapipe_detections(detections, mediapipe_delays, cuts) -> Non
     """MediaPipe's detections (swaps undone) of the four demo videos cut at known offsets, cam03
     resampled 60 -> 30 fps: every offset comes back within a frame of the cut less the camera's
     detector delay (relative to cam01's: a view whose detections trail more looks as if it had
-    started earlier; docs/video.md#synchronisation), and within 1.5 frames of the cut itself."""
+    started earlier; docs/video.md#synchronisation), give or take the delay's own measurement error
+    (a quarter of a frame: cam02's came out -0.1 and +0.1 frame in two runs of CI), and within 1.5
+    frames of the cut itself."""
     views = [(name, detections[name], 1080 if name in ("cam01", "cam02") else 1088, 1920) for name in CAMERAS]
     result = synchronise(_cut_tracks(views, cuts, 100 - max(cuts)), "mediapipe33", "auto")
     found = np.array(result.offsets) * 60.0
-    assert np.all(np.abs(found - (np.array(cuts) - mediapipe_delays)) <= 1.0), (found, mediapipe_delays)
+    assert np.all(np.abs(found - (np.array(cuts) - mediapipe_delays)) <= 1.25), (found, mediapipe_delays)
     assert np.all(np.abs(found - np.array(cuts)) <= 1.5), found
 
 
