@@ -42,7 +42,7 @@ from scipy.sparse import linalg as sparse_linalg
 
 from flex2anim.arrays import tensor_to_numpy
 from flex2anim.camera import MIN_DEPTH, project, world_to_camera
-from flex2anim.rotations import cross_matrix, rotvec_to_inverse_right_jacobian, rotvec_to_matrix, small_matrix_to_rotvec
+from flex2anim.rotations import rotvec_to_inverse_right_jacobian, rotvec_to_matrix, small_matrix_to_rotvec
 
 #: Parameters of one camera in the solve: rotation correction (3), centre correction (3), log focal (1),
 #: principal point (2).
@@ -313,7 +313,8 @@ class _System:
         hpp: ``(T, 3N, 3N)`` points' blocks; gp: ``(T, 3N)``.
         hpl: ``(T, 3N, L)`` points against the frame's ``L = 9 K + B`` camera and bone parameters.
         hll: ``(T, L, L)`` those parameters' own per-frame terms (reprojection, rigid bones); gl: ``(T, L)``.
-        prior: ``(U, U)`` sparse priors and smoothness over the ``U`` unknowns; gprior: ``(U,)``.
+        prior: ``(U, U)`` priors and smoothness over the ``U`` unknowns (sparse entries, duplicates to
+            be summed); gprior: ``(U,)``.
         layout: ``(T, L)`` :func:`parameter_layout`.
         moving_unknowns: how many of the unknowns, the last ones, are the moving views' poses.
     """
@@ -323,67 +324,66 @@ class _System:
     hpl: torch.Tensor
     hll: torch.Tensor
     gl: torch.Tensor
-    prior: sparse.csr_matrix
+    prior: sparse.coo_matrix
     gprior: np.ndarray
     layout: np.ndarray
     moving_unknowns: int
 
 
 def _acceleration_blocks(rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """A moving camera's rotation acceleration ``a_t = w_{t+1} - w_t``, ``w_t = log(R_t^T R_{t+1})``
-    (radians per frame^2), and its Jacobian blocks for ``R_t <- R_t exp([d_t]_x)``.
+    """Moving cameras' rotation accelerations ``a_t = w_{t+1} - w_t``, ``w_t = log(R_t^T R_{t+1})``
+    (radians per frame^2), and their Jacobian blocks for ``R_t <- R_t exp([d_t]_x)``.
 
     ``dw_t/dd_t = -J_r^-1(w_t) Q_t^T`` and ``dw_t/dd_{t+1} = J_r^-1(w_t)`` with ``Q_t = R_t^T R_{t+1}``.
 
     Args:
-        rotations: ``(T, 3, 3)``.
+        rotations: ``(..., T, 3, 3)``.
 
     Returns:
-        ``((T - 2, 3) a, (T - 2, 3, 3, 3) blocks)``: ``blocks[t, i] = da_t / dd_{t+i}``.
+        ``((..., T - 2, 3) a, (..., T - 2, 3, 3, 3) blocks)``: ``blocks[..., t, i] = da_t / dd_{t+i}``.
     """
-    relative = np.swapaxes(rotations[:-1], -1, -2) @ rotations[1:]
+    relative = np.swapaxes(rotations[..., :-1, :, :], -1, -2) @ rotations[..., 1:, :, :]
     velocity = small_matrix_to_rotvec(relative)
     inverse = rotvec_to_inverse_right_jacobian(velocity)
     before, after = -inverse @ np.swapaxes(relative, -1, -2), inverse  # dw_t/dd_t, dw_t/dd_{t+1}
-    blocks = np.stack([-before[:-1], before[1:] - after[:-1], after[1:]], axis=1)
-    return velocity[1:] - velocity[:-1], blocks
+    blocks = np.stack([-before[..., :-1, :, :], before[..., 1:, :, :] - after[..., :-1, :, :], after[..., 1:, :, :]], axis=-3)
+    return velocity[..., 1:, :] - velocity[..., :-1, :], blocks
 
 
 def _band_terms(residual: np.ndarray, blocks: np.ndarray, index: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Gauss-Newton terms of residuals over three consecutive frames.
+    """Gauss-Newton terms of residuals over three consecutive frames (of each of ``...`` series).
 
     Args:
-        residual: ``(T - 2, D)``; blocks: ``(T - 2, 3, D, P)``, ``d residual_t / d x_{t+i}``;
-        index: ``(T, P)`` each frame's unknowns.
+        residual: ``(..., T - 2, D)``; blocks: ``(..., T - 2, 3, D, P)``, ``d residual_t / d x_{t+i}``;
+        index: ``(..., T, P)`` each frame's unknowns.
 
     Returns:
         ``(rows, cols, values)`` of ``J^T J`` and ``(positions, values)`` of ``J^T r``.
     """
-    count = len(residual)
-    hessian = np.einsum("tidp,tjdq->tijpq", blocks, blocks)  # (T - 2, 3, 3, P, P)
+    count = residual.shape[-2]
+    hessian = np.einsum("...tidp,...tjdq->...tijpq", blocks, blocks)  # (..., T - 2, 3, 3, P, P)
     frame = np.arange(count)[:, None] + np.arange(3)  # (T - 2, 3): frame t + i
-    rows = index[frame][:, :, None, :, None]
-    cols = index[frame][:, None, :, None, :]
-    rows, cols = np.broadcast_arrays(rows, cols)
-    grad = np.einsum("tidp,td->tip", blocks, residual)
-    return rows.reshape(-1), cols.reshape(-1), hessian.reshape(-1), index[frame].reshape(-1), grad.reshape(-1)
+    near = index[..., frame, :]  # (..., T - 2, 3, P)
+    rows, cols = np.broadcast_arrays(near[..., :, None, :, None], near[..., None, :, None, :])
+    grad = np.einsum("...tidp,...td->...tip", blocks, residual)
+    return rows.reshape(-1), cols.reshape(-1), hessian.reshape(-1), near.reshape(-1), grad.reshape(-1)
 
 
 def _prior_terms(problem: BundleProblem, settings: BundleSettings, layout: np.ndarray, size: int
-                 ) -> tuple[sparse.csr_matrix, np.ndarray]:
-    """The priors' and smoothness terms' Hessian ``(U, U)`` and gradient ``(U,)`` (float64 numpy)."""
+                 ) -> tuple[sparse.coo_matrix, np.ndarray]:
+    """The priors' and smoothness terms' Hessian ``(U, U)`` (its entries, duplicates to be summed)
+    and gradient ``(U,)`` (float64 numpy)."""
     views, frames = problem.uv.shape[:2]
     bones = problem.lengths.shape[0]
     rows, cols, values = [], [], []
     gradient = np.zeros(size)
 
-    def add(jacobian: sparse.spmatrix, residual: np.ndarray, index: np.ndarray) -> None:
-        """A block of residuals ``residual`` with ``jacobian`` over the unknowns ``index``."""
-        hessian = (jacobian.T @ jacobian).tocoo()
-        rows.append(index[hessian.row])
-        cols.append(index[hessian.col])
-        values.append(hessian.data)
+    def add(jacobian: np.ndarray, residual: np.ndarray, index: np.ndarray) -> None:
+        """A block of residuals ``residual`` with the dense (small) ``jacobian`` over the unknowns ``index``."""
+        rows.append(np.repeat(index, len(index)))
+        cols.append(np.tile(index, len(index)))
+        values.append((jacobian.T @ jacobian).reshape(-1))
         np.add.at(gradient, index, jacobian.T @ residual)
 
     # Bone lengths: the log ratios' spread around their size-weighted mean, and a stiff ridge on that mean.
@@ -391,32 +391,32 @@ def _prior_terms(problem: BundleProblem, settings: BundleSettings, layout: np.nd
     log_bones = tensor_to_numpy(_log_ratio(problem.lengths, problem.prior_lengths))
     weights = tensor_to_numpy(_pair_size_weights(problem))[None]
     centred = np.eye(bones) - weights
-    add(sparse.csr_matrix(centred / settings.bone_sigma), centred @ log_bones / settings.bone_sigma, bone_index)
+    add(centred / settings.bone_sigma, centred @ log_bones / settings.bone_sigma, bone_index)
     ridge = np.sqrt(_MEAN_RIDGE) * bones * weights
-    add(sparse.csr_matrix(ridge), ridge @ log_bones, bone_index)
+    add(ridge, ridge @ log_bones, bone_index)
     # Focal lengths and principal points.
     log_focal = tensor_to_numpy(_log_ratio(problem.focal, problem.prior_focal))
-    add(sparse.identity(views, format="csr") / settings.focal_sigma, log_focal / settings.focal_sigma,
+    add(np.eye(views) / settings.focal_sigma, log_focal / settings.focal_sigma,
         _camera_index(layout, views, _FOCAL))
     if problem.principal is not None:
         principal = tensor_to_numpy(problem.principal).reshape(-1)
-        add(sparse.identity(2 * views, format="csr") / settings.principal_sigma, principal / settings.principal_sigma,
+        add(np.eye(2 * views) / settings.principal_sigma, principal / settings.principal_sigma,
             np.stack([_camera_index(layout, views, i) for i in _PRINCIPAL], axis=-1).reshape(-1))
     # Moving views: accelerations of rotation and centre.
-    if frames >= 3:
+    moving = np.flatnonzero(tensor_to_numpy(problem.moving).astype(bool))
+    if frames >= 3 and len(moving):
         scale = problem.rate**2 / settings.camera_acceleration_sigma
-        rotations, centres = tensor_to_numpy(problem.cam_rot), tensor_to_numpy(problem.cam_pos)
-        second = np.broadcast_to(np.array([1.0, -2.0, 1.0])[:, None, None] * np.eye(3), (frames - 2, 3, 3, 3))
-        for k in np.flatnonzero(tensor_to_numpy(problem.moving).astype(bool)):
-            index = layout[:, k * CAMERA_PARAMETERS: k * CAMERA_PARAMETERS + POSE_PARAMETERS]  # (T, 6)
-            turn, turn_blocks = _acceleration_blocks(rotations[k])
-            move = np.diff(centres[k], n=2, axis=0)
-            for residual, blocks, unknowns in ((turn, turn_blocks, index[:, :3]), (move, second, index[:, 3:])):
-                r, c, v, at, g = _band_terms(residual * scale, blocks * scale, unknowns)
-                rows.append(r)
-                cols.append(c)
-                values.append(v)
-                np.add.at(gradient, at, g)
+        index = layout[:, : views * CAMERA_PARAMETERS].reshape(frames, views, CAMERA_PARAMETERS)
+        index = np.swapaxes(index[:, moving, :POSE_PARAMETERS], 0, 1)  # (M, T, 6)
+        turn, turn_blocks = _acceleration_blocks(tensor_to_numpy(problem.cam_rot[moving]))
+        move = np.diff(tensor_to_numpy(problem.cam_pos[moving]), n=2, axis=1)
+        second = np.broadcast_to(np.array([1.0, -2.0, 1.0])[:, None, None] * np.eye(3), move.shape[:-1] + (3, 3, 3))
+        for residual, blocks, unknowns in ((turn, turn_blocks, index[..., :3]), (move, second, index[..., 3:])):
+            r, c, v, at, g = _band_terms(residual * scale, blocks * scale, unknowns)
+            rows.append(r)
+            cols.append(c)
+            values.append(v)
+            np.add.at(gradient, at, g)
     # View pairs: r = log(N^T R_a^T R_b) moves by J_r^-1(r) (d_b - A^T d_a), A = R_a^T R_b.
     if problem.view_pairs is not None and len(problem.view_pairs):
         residual, relative = (tensor_to_numpy(x) for x in pair_residuals(problem.cam_rot, problem.view_pairs, problem.pair_rotations))
@@ -433,7 +433,7 @@ def _prior_terms(problem: BundleProblem, settings: BundleSettings, layout: np.nd
         values.append(hessian.reshape(-1))
         np.add.at(gradient, index.reshape(-1), np.einsum("ptdi,ptd->pti", blocks, residual * scale[..., 0]).reshape(-1))
     prior = sparse.coo_matrix((np.concatenate(values), (np.concatenate(rows), np.concatenate(cols))), shape=(size, size))
-    return prior.tocsr(), gradient
+    return prior, gradient
 
 
 @dataclass(frozen=True)
@@ -470,9 +470,13 @@ def _linearised(problem: BundleProblem, settings: BundleSettings, robust: float)
     one = torch.ones_like(depth)
     # d(uv)/d(camera point): f / z [[1, 0, -x/z], [0, 1, -y/z]]
     d_proj = torch.stack([torch.stack([one, zeros, -q[..., 0]], -1), torch.stack([zeros, one, -q[..., 1]], -1)], -2)
-    d_proj = d_proj * (f / depth[..., None, None])  # (K, T, N, 2, 3)
-    rot_t = problem.cam_rot.transpose(-1, -2)[:, :, None]
-    return _Linearised(in_cam, uv, residual, weight, d_proj, d_proj @ rot_t)
+    scale = f / depth[..., None, None]
+    d_proj = d_proj * scale  # (K, T, N, 2, 3)
+    # d(uv)/d(world point) = d_proj R^T: row a is f / z (R^T[a] - q_a R^T[2]) (written out: a batch of
+    # tiny matrix products is slow on a CPU).
+    rot_t = problem.cam_rot.transpose(-1, -2)[:, :, None]  # (K, T, 1, 3, 3)
+    j_point = (rot_t[..., :2, :] - q[..., None] * rot_t[..., 2:, :]) * scale
+    return _Linearised(in_cam, uv, residual, weight, d_proj, j_point)
 
 
 def view_information(problem: BundleProblem, settings: BundleSettings, robust: float) -> torch.Tensor:
@@ -485,7 +489,13 @@ def view_information(problem: BundleProblem, settings: BundleSettings, robust: f
 
 def _summed_over_views(weighted_jacobian: torch.Tensor, jacobian: torch.Tensor) -> torch.Tensor:
     """``(T, N, 3, 3)`` sum over the views of ``(W J)^T J`` for ``(K, T, N, 2, 3)`` point Jacobians."""
-    return (weighted_jacobian.transpose(-1, -2) @ jacobian).sum(0)
+    return _image_gram(weighted_jacobian, jacobian).sum(0)
+
+
+def _image_gram(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``(..., I, J)`` ``a^T b`` of ``(..., 2, I)`` and ``(..., 2, J)`` Jacobians of one image point
+    (the sum over its two coordinates written out: a batch of tiny matrix products is slow on a CPU)."""
+    return a[..., 0, :, None] * b[..., 0, None, :] + a[..., 1, :, None] * b[..., 1, None, :]
 
 
 def _normal_equations(problem: BundleProblem, settings: BundleSettings, robust: float) -> _System:
@@ -497,44 +507,49 @@ def _normal_equations(problem: BundleProblem, settings: BundleSettings, robust: 
     lin = _linearised(problem, settings, robust)
     in_cam, uv, residual, weight, d_proj, j_point = lin.in_cam, lin.uv, lin.residual, lin.weight, lin.d_proj, lin.j_point
     wj_point = weight[..., None, None] * j_point
-    # Points block: per point the sum over views, placed on the diagonal of the frame's block.
-    diag = _summed_over_views(wj_point, j_point)  # (T, N, 3, 3)
-    eye_n = torch.eye(points, dtype=dtype, device=device)
-    hpp = torch.einsum("ab,taij->taibj", eye_n, diag)  # (T, N, 3, N, 3)
-    gp = (wj_point.transpose(-1, -2) @ residual[..., None])[..., 0].sum(0)  # (T, N, 3)
-    # Points-cameras block and the cameras' own, per frame.
+    # The points' per-frame blocks as (T, N, N, 3, 3): each point's own terms on the diagonal.
+    blocks = torch.zeros(frames, points * points, 3, 3, dtype=dtype, device=device)
+    on_diagonal = torch.arange(points, device=device) * (points + 1)
+    blocks[:, on_diagonal] = _summed_over_views(wj_point, j_point)
+    gp = (wj_point * residual[..., None]).sum((0, -2))  # (T, N, 3)
+    # Points-cameras block and the cameras' own, per frame (the point's two image coordinates summed
+    # as one axis of 2N rows).
     if free:
-        j_rot = d_proj @ cross_matrix(in_cam)  # R exp([d]) -> X_cam moves by [X_cam]_x d
+        # R exp([d]) -> X_cam moves by [X_cam]_x d: row a of d_proj [X_cam]_x is d_proj[a] x X_cam.
+        j_rot = torch.linalg.cross(d_proj, in_cam[..., None, :].expand_as(d_proj), dim=-1)
         # d(uv)/d(log f) is the projection before the principal point's offset; d(uv)/d(principal) is 1
         # where the principal points are unknowns (else their columns are 0: held at the centre).
         centred = uv if problem.principal is None else uv - problem.principal[:, None, None]
         j_principal = torch.eye(2, dtype=dtype, device=device).expand(*uv.shape[:-1], 2, 2) * float(problem.principal is not None)
         j_cam = torch.cat([j_rot, -j_point, centred[..., None], j_principal], dim=-1)  # (K, T, N, 2, 9)
-        wj_cam = weight[..., None, None] * j_cam
-        hpc = torch.einsum("ktnai,ktnaj->tnikj", wj_point, j_cam)  # (T, N, 3, K, 9)
-        hcc = torch.einsum("ktnai,ktnaj->tkij", wj_cam, j_cam)  # (T, K, 9, 9)
-        gc = torch.einsum("ktnai,ktna->tki", wj_cam, residual)  # (T, K, 9)
-    # Rigid bones: e = (|p_c - p_p| - L_b) / sigma.
+        wj_cam = (weight[..., None, None] * j_cam).reshape(views, frames, 2 * points, CAMERA_PARAMETERS)
+        hpc = _image_gram(wj_point, j_cam).permute(1, 2, 3, 0, 4)  # (T, N, 3, K, 9)
+        flat_cam = j_cam.reshape(views, frames, 2 * points, CAMERA_PARAMETERS)
+        hcc = (wj_cam.transpose(-1, -2) @ flat_cam).transpose(0, 1)  # (T, K, 9, 9)
+        gc = (wj_cam.transpose(-1, -2) @ residual.reshape(views, frames, 2 * points, 1))[..., 0].transpose(0, 1)  # (T, K, 9)
+    # Rigid bones: e = (|p_c - p_p| - L_b) / sigma, de/dp_child = u = -de/dp_parent.
     span, distance, length = _rigid(problem)
     child, parent, bone = problem.pairs.unbind(-1)
     unit = span / distance.clamp_min(1e-9)[..., None] / settings.rigid_sigma  # de/dp_child
     error = (distance - length) / settings.rigid_sigma
-    incidence = torch.zeros(len(problem.pairs), points, dtype=dtype, device=device)
-    incidence[torch.arange(len(problem.pairs)), child] = 1.0
-    incidence[torch.arange(len(problem.pairs)), parent] = -1.0
-    hpp = hpp + torch.einsum("pa,pb,tpi,tpj->taibj", incidence, incidence, unit, unit)
-    gp = gp + torch.einsum("pa,tpi,tp->tai", incidence, unit, error)
+    outer = unit[..., :, None] * unit[..., None, :]  # (T, P, 3, 3)
+    blocks.index_add_(1, torch.cat([child * (points + 1), parent * (points + 1), child * points + parent, parent * points + child]),
+                      torch.cat([outer, outer, -outer, -outer], dim=1))
+    gp = gp.index_add(1, torch.cat([child, parent]), torch.cat([unit, -unit], dim=1) * error.repeat(1, 2)[..., None])
     # de/d(log L_b) = -L_b / sigma (the geometric mean's direction is fixed by the prior's ridge).
     j_bone = torch.zeros(frames, len(problem.pairs), bones, dtype=dtype, device=device)
     j_bone[:, torch.arange(len(problem.pairs)), bone] = -length / settings.rigid_sigma
-    hpb = torch.einsum("pa,tpi,tpb->taib", incidence, unit, j_bone)  # (T, N, 3, B)
+    across = unit * (-length / settings.rigid_sigma)[..., None]  # (T, P, 3): d2 e^2 / dp_child d(log L_b) / 2
+    hpb = torch.zeros(frames, points * bones, 3, dtype=dtype, device=device)
+    hpb.index_add_(1, torch.cat([child * bones + bone, parent * bones + bone]), torch.cat([across, -across], dim=1))
+    hpb = hpb.reshape(frames, points, bones, 3).transpose(-1, -2)  # (T, N, 3, B)
     # The point prior.
-    hpp = hpp.reshape(frames, 3 * points, 3 * points)
-    hpp = hpp + torch.eye(3 * points, dtype=dtype, device=device) / settings.point_sigma**2
+    hpp = blocks.reshape(frames, points, points, 3, 3).transpose(2, 3).reshape(frames, 3 * points, 3 * points)
+    hpp.diagonal(dim1=-2, dim2=-1).add_(1.0 / settings.point_sigma**2)
     gp = gp.reshape(frames, 3 * points) + (problem.points - problem.prior_points).reshape(frames, -1) / settings.point_sigma**2
     if not free:
         none = torch.zeros(frames, 0, dtype=dtype, device=device)
-        return _System(hpp, gp, none[:, None].expand(frames, 3 * points, 0), none[..., None], none, sparse.csr_matrix((0, 0)),
+        return _System(hpp, gp, none[:, None].expand(frames, 3 * points, 0), none[..., None], none, sparse.coo_matrix((0, 0)),
                        np.zeros(0), np.zeros((frames, 0), dtype=np.int64), 0)
     cams = views * CAMERA_PARAMETERS
     hll = torch.zeros(frames, cams + bones, cams + bones, dtype=dtype, device=device)
@@ -572,17 +587,21 @@ def _frozen(problem: BundleProblem, settings: BundleSettings, layout: np.ndarray
     return frozen
 
 
-def _scatter(blocks: np.ndarray, layout: np.ndarray, size: int, static: bool) -> np.ndarray | sparse.csr_matrix:
-    """Sum per-frame ``(T, L, L)`` blocks into the ``(U, U)`` system (dense when every frame shares
-    its unknowns: no view moves)."""
+def _scatter(blocks: np.ndarray, layout: np.ndarray, size: int, static: bool,
+             entries: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray | sparse.csr_matrix:
+    """Sum per-frame ``(T, L, L)`` blocks and further ``(rows, cols, values)`` entries into the
+    ``(U, U)`` system (dense when every frame shares its unknowns: no view moves)."""
+    rows, cols, values = entries
     if static:
         out = np.zeros((size, size))
         out[np.ix_(layout[0], layout[0])] = blocks.sum(0)
+        np.add.at(out, (rows, cols), values)
         return out
     frames, width = layout.shape
-    rows = np.broadcast_to(layout[:, :, None], (frames, width, width)).reshape(-1)
-    cols = np.broadcast_to(layout[:, None, :], (frames, width, width)).reshape(-1)
-    return sparse.coo_matrix((blocks.reshape(-1), (rows, cols)), shape=(size, size)).tocsr()
+    block_rows = np.broadcast_to(layout[:, :, None], (frames, width, width)).reshape(-1)
+    block_cols = np.broadcast_to(layout[:, None, :], (frames, width, width)).reshape(-1)
+    return sparse.coo_matrix((np.concatenate([blocks.reshape(-1), values]),
+                              (np.concatenate([block_rows, rows]), np.concatenate([block_cols, cols]))), shape=(size, size)).tocsr()
 
 
 def _solve_bordered(matrix: sparse.csr_matrix, rhs: np.ndarray, free: np.ndarray, border: int) -> np.ndarray:
@@ -615,31 +634,36 @@ def _step(problem: BundleProblem, settings: BundleSettings, system: _System, dam
     views = problem.cam_rot.shape[0]
     size = system.prior.shape[0]
     static = not bool(problem.moving.any())
-    hpp = system.hpp + damping * torch.diag_embed(torch.diagonal(system.hpp, dim1=-2, dim2=-1) + 1e-9)
+    hpp = system.hpp.clone()
+    hpp.diagonal(dim1=-2, dim2=-1).mul_(1.0 + damping).add_(damping * 1e-9)
+    # With Hpp = L L^T: the points' step is -L^-T (w + W d) for w = L^-1 gp, W = L^-1 Hpl and the
+    # other unknowns' step d, which solves the reduced system (Hll - W^T W) d = -(gl - W^T w).
     chol = torch.linalg.cholesky(hpp)
-    y = torch.cholesky_solve(system.gp[..., None], chol)[..., 0]  # Hpp^-1 gp
+    w = torch.linalg.solve_triangular(chol, system.gp[..., None], upper=False)  # (T, 3N, 1)
     frozen = _frozen(problem, settings, system.layout, size)
     if frozen.all():
+        y = torch.linalg.solve_triangular(chol.transpose(-1, -2), w, upper=True)[..., 0]
         return replace(problem, points=problem.points - y.reshape(frames, -1, 3))
     delta = np.zeros(size)
-    z = torch.cholesky_solve(system.hpl, chol)  # Hpp^-1 Hpl
-    reduced = system.hll - system.hpl.transpose(-1, -2) @ z
+    coupling = torch.linalg.solve_triangular(chol, system.hpl, upper=False)  # W, (T, 3N, L)
+    reduced = system.hll - coupling.transpose(-1, -2) @ coupling
     # Levenberg-Marquardt damping of the unknowns' own curvature (before the points' elimination).
     diagonal = system.prior.diagonal()
     np.add.at(diagonal, system.layout.reshape(-1),
               torch.diagonal(system.hll, dim1=-2, dim2=-1).cpu().numpy().reshape(-1))
-    damped = system.prior + sparse.diags(damping * (diagonal + 1e-9))
-    schur = _scatter(reduced.cpu().numpy(), system.layout, size, static)
-    schur = schur + (damped.toarray() if static else damped)
+    unknowns = np.arange(size)
+    entries = (np.concatenate([system.prior.row, unknowns]), np.concatenate([system.prior.col, unknowns]),
+               np.concatenate([system.prior.data, damping * (diagonal + 1e-9)]))
+    schur = _scatter(reduced.cpu().numpy(), system.layout, size, static, entries)
     rhs = gradient(system)[1]
-    np.add.at(rhs, system.layout.reshape(-1), -(system.hpl.transpose(-1, -2) @ y[..., None])[..., 0].cpu().numpy().reshape(-1))
+    np.add.at(rhs, system.layout.reshape(-1), -(coupling.transpose(-1, -2) @ w)[..., 0].cpu().numpy().reshape(-1))
     free = np.flatnonzero(~frozen)
     if static:
         delta[free] = -np.linalg.solve(schur[np.ix_(free, free)], rhs[free])
     else:
         delta[free] = -_solve_bordered(schur, rhs, free, size - system.moving_unknowns)
-    local = torch.as_tensor(delta[system.layout], dtype=y.dtype, device=y.device)  # (T, L)
-    delta_points = -y - (z @ local[..., None])[..., 0]
+    local = torch.as_tensor(delta[system.layout], dtype=w.dtype, device=w.device)  # (T, L)
+    delta_points = -torch.linalg.solve_triangular(chol.transpose(-1, -2), w + coupling @ local[..., None], upper=True)[..., 0]
     cams = local[:, : views * CAMERA_PARAMETERS].reshape(frames, views, CAMERA_PARAMETERS).transpose(0, 1)  # (K, T, 9)
     bone_step = local[0, views * CAMERA_PARAMETERS:]
     return replace(
