@@ -16,6 +16,7 @@ configuration (same speed, meaningless motion; the output says so).
 Usage::
 
     python benchmarks/inference_speed.py [--model PATH] [--frames 1000] [--long-frames 100000] [--skip-long]
+    python benchmarks/inference_speed.py --write-clip clip.json   # the 1,000-frame clip alone
 """
 
 from __future__ import annotations
@@ -145,12 +146,17 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--skip-long", action="store_true", help="skip the long-clip memory run")
+    parser.add_argument("--write-clip", metavar="PATH",
+                        help="only write the whole-process clip (project JSON) to PATH, to time `flex2anim run` on it by hand")
     parser.add_argument("--long-refine-time", type=float, default=120.0,
                         help="refinement time budget of the long clip, seconds (0: no refinement)")
     args = parser.parse_args()
 
     from flex2anim.keypoints import to_input_joints, write_project_json
 
+    if args.write_clip:
+        write_project_json(_resampled(_source_clip()[0], args.frames), args.write_clip)
+        return
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         model_path, model_label = _model_path(args.model, folder)

@@ -537,9 +537,10 @@ def _normal_equations(problem: BundleProblem, settings: BundleSettings, robust: 
                       torch.cat([outer, outer, -outer, -outer], dim=1))
     gp = gp.index_add(1, torch.cat([child, parent]), torch.cat([unit, -unit], dim=1) * error.repeat(1, 2)[..., None])
     # de/d(log L_b) = -L_b / sigma (the geometric mean's direction is fixed by the prior's ridge).
+    de_dbone = -length / settings.rigid_sigma  # (T, P)
     j_bone = torch.zeros(frames, len(problem.pairs), bones, dtype=dtype, device=device)
-    j_bone[:, torch.arange(len(problem.pairs)), bone] = -length / settings.rigid_sigma
-    across = unit * (-length / settings.rigid_sigma)[..., None]  # (T, P, 3): d2 e^2 / dp_child d(log L_b) / 2
+    j_bone[:, torch.arange(len(problem.pairs)), bone] = de_dbone
+    across = unit * de_dbone[..., None]  # (T, P, 3): the child's row of Hpb for its pair's bone
     hpb = torch.zeros(frames, points * bones, 3, dtype=dtype, device=device)
     hpb.index_add_(1, torch.cat([child * bones + bone, parent * bones + bone]), torch.cat([across, -across], dim=1))
     hpb = hpb.reshape(frames, points, bones, 3).transpose(-1, -2)  # (T, N, 3, B)
