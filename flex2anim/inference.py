@@ -15,7 +15,7 @@ focal length in image units); with the 2D pelvis ``(u, v)`` in image units the r
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING, Callable, Sequence, TypeVar
+from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
 import torch
@@ -29,7 +29,7 @@ from flex2anim.floor import sole_heights
 from flex2anim.kinematics import rest_height, skeleton_points_chunked
 from flex2anim.motion import CameraTracks, Motion
 from flex2anim.normalize import CENTRE_CHANNELS, DEFAULT_FOCAL, model_inputs, pixels_to_image_units
-from flex2anim.refine import NetworkAnswer, Refinement, RefineOptions, refine
+from flex2anim.refine import NetworkAnswer, Refinement, RefineOptions, refine, scaled
 from flex2anim.resample import resample_outputs, to_model_rate
 from flex2anim.rotations import matrix_to_quat, quat_make_continuous
 from flex2anim.skeleton import FOOT_JOINTS, INPUT_JOINT_NAMES, MIN_BONE_LENGTH, NUM_BONES, NUM_JOINTS, Skeleton
@@ -374,18 +374,6 @@ def network_answer(
         root_rotations=prediction.root_rotations, root_positions=positions, contacts=prediction.contacts,
         reliable=reliable,
     )
-
-
-_Scalable = TypeVar("_Scalable", NetworkAnswer, Refinement)
-
-
-def scaled(answer: _Scalable, scale: float) -> _Scalable:
-    """``answer`` with every length times ``scale``: bone lengths, root positions and (a refinement's)
-    camera positions; rotations and focal lengths unchanged, so every view's 2D projection is too."""
-    changes = {"bone_lengths": answer.bone_lengths * scale, "root_positions": answer.root_positions * scale}
-    if isinstance(answer, Refinement):
-        changes["camera_positions"] = answer.camera_positions * scale
-    return replace(answer, **changes)
 
 
 def image_unit_keypoints(joints: np.ndarray, widths: np.ndarray, heights: np.ndarray) -> np.ndarray:

@@ -46,7 +46,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
-from typing import Callable, Sequence
+from typing import Callable, Sequence, TypeVar
 
 import numpy as np
 import torch
@@ -66,12 +66,12 @@ from flex2anim.contact_evidence import (
 from flex2anim.epipolar import estimate_cameras
 from flex2anim.errors import InputError
 from flex2anim.floor import heights_above_floor, spine_up
-from flex2anim.kinematics import end_site_positions, forward_kinematics, global_rotations_to_positions
+from flex2anim.kinematics import end_site_positions, forward_kinematics, global_rotations_to_positions, rest_height
 from flex2anim.rotations import procrustes_align, rotation_angle_deg, rotation_between, rotvec_to_matrix
 from flex2anim.triangulation import consensus_triangulation, projection_matrices, reprojection_errors, triangulate
 from flex2anim.skeleton import (
     BONE_NAMES, END_SITE_PARENTS, FOOT_JOINTS, INPUT_INDICES, INPUT_JOINT_NAMES, INPUT_POINTS, JOINT_NAMES, NUM_BONES,
-    NUM_JOINTS, PARENTS, POINT_NAMES, bone_lengths_to_offsets,
+    NUM_JOINTS, PARENTS, POINT_NAMES, TYPICAL_BODY_HEIGHT, Skeleton, bone_lengths_to_offsets,
 )
 
 RIGS = ("auto", "static", "moving")
@@ -159,6 +159,13 @@ class RefineOptions:
         chunk_frames: longest window optimised at once; longer clips go in overlapping windows.
         overlap_frames: frames shared by neighbouring windows (blended).
         learning_rate: Adam step size (radians, metres, log units).
+        body_height: the T-pose height (toes to head top, metres) the result is scaled to, its
+            bones, root tracks and cameras together (``None``: the network's size is kept). Views
+            without calibration cannot measure a body's size (a body twice as large twice as far
+            away looks the same), and the network's guess of it does not follow the true size
+            either (benchmark samples: no correlation, 5-7 % short with exact 2D), so the middle of
+            the heights it was trained on (:data:`~flex2anim.skeleton.TYPICAL_BODY_HEIGHT`) is the
+            better guess; ``flex2anim run --body-height`` gives the true one.
     """
 
     rig: str | tuple[str, ...] = "auto"
@@ -194,6 +201,7 @@ class RefineOptions:
     chunk_frames: int = 1500
     overlap_frames: int = 60
     learning_rate: float = 0.03
+    body_height: float | None = TYPICAL_BODY_HEIGHT
 
     def __post_init__(self) -> None:
         rigs = (self.rig,) if isinstance(self.rig, str) else tuple(self.rig)
@@ -213,6 +221,8 @@ class RefineOptions:
                              f"{self.point_acceleration_sigma} and {self.moving_point_acceleration_sigma}")
         if not self.principal_sigma >= 0:
             raise InputError(f"principal point spread must not be negative, got {self.principal_sigma}")
+        if self.body_height is not None and not self.body_height > 0:
+            raise InputError(f"body height must be positive, got {self.body_height}")
         if self.chunk_frames < 2 * self.overlap_frames + 2:
             raise ValueError("chunk_frames must exceed twice overlap_frames")
 
@@ -1012,16 +1022,31 @@ def refine(
             failure = None if _finite(result) else "it came out with non-finite values"
         except (np.linalg.LinAlgError, torch.linalg.LinAlgError) as error:
             failure = f"a solve failed ({str(error).splitlines()[0]})"
-    if failure is None:
+    options = options or RefineOptions()
+    if failure is not None:
+        # A degenerate rig (views that see the same thing from the same place) or a numerical
+        # breakdown: the network's answer, never a broken one.
+        views = answer.root_rotations.shape[0]
+        focal = np.broadcast_to(np.asarray(focal, dtype=np.float64), (views,)).copy()
+        raw_px = _raw_reprojection(answer, *_observations(keypoints), pixel_scale, focal)
+        rigs = tuple("moving" if r == "moving" else "static" for r in options.rigs_for(views))
+        result = _network_result(answer, reference, focal, rigs, raw_px, (), time.perf_counter() - start,
+                                 (f"refinement failed: {failure}; the network's answer is used",))
+    if options.body_height is None:
         return result
-    # A degenerate rig (views that see the same thing from the same place) or a numerical breakdown:
-    # the network's answer, never a broken one.
-    views = answer.root_rotations.shape[0]
-    focal = np.broadcast_to(np.asarray(focal, dtype=np.float64), (views,)).copy()
-    raw_px = _raw_reprojection(answer, *_observations(keypoints), pixel_scale, focal)
-    rigs = tuple("moving" if r == "moving" else "static" for r in (options or RefineOptions()).rigs_for(views))
-    return _network_result(answer, reference, focal, rigs, raw_px, (), time.perf_counter() - start,
-                           (f"refinement failed: {failure}; the network's answer is used",))
+    return scaled(result, options.body_height / rest_height(Skeleton.from_bone_lengths(result.bone_lengths.astype(np.float64))))
+
+
+_Scalable = TypeVar("_Scalable", NetworkAnswer, Refinement)
+
+
+def scaled(answer: _Scalable, scale: float) -> _Scalable:
+    """``answer`` with every length times ``scale``: bone lengths, root positions and (a refinement's)
+    camera positions; rotations and focal lengths unchanged, so every view's 2D projection is too."""
+    changes = {"bone_lengths": answer.bone_lengths * scale, "root_positions": answer.root_positions * scale}
+    if isinstance(answer, Refinement):
+        changes["camera_positions"] = answer.camera_positions * scale
+    return replace(answer, **changes)
 
 
 def _observations(keypoints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

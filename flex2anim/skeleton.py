@@ -74,6 +74,12 @@ DEFAULT_BONE_LENGTHS: np.ndarray = np.array(
     dtype=np.float64,
 )
 
+#: The T-pose heights of the bodies the network is trained on (uniform, metres;
+#: ``flex2anim.data.augment``), and their middle: the height the refinement gives a body when none
+#: is given (views without calibration cannot measure a body's size).
+TRAINING_HEIGHT_RANGE: tuple[float, float] = (1.45, 2.0)
+TYPICAL_BODY_HEIGHT: float = sum(TRAINING_HEIGHT_RANGE) / 2.0
+
 JOINT_NAMES: tuple[str, ...] = tuple(row[0] for row in _JOINT_TABLE)
 NUM_JOINTS = len(JOINT_NAMES)
 PARENTS: tuple[int, ...] = tuple(

@@ -137,6 +137,15 @@ def test_self_occlusion_of_a_side_view():
     assert not names & {"right_wrist", "left_knee", "right_knee", "pelvis", "thorax", "head_top"}
 
 
+def test_self_occlusion_does_not_tell_the_body_size():
+    # The scene scaled about the camera projects to the same pixels: a person half or twice as
+    # large, as far again, has the same joints hidden (a torso width in metres made it differ).
+    points, pixels = _side_view()
+    hidden = self_occluded(points, pixels, np.array([[1000.0]]))
+    for scale in (0.5, 2.0):
+        assert np.array_equal(self_occluded(scale * points, pixels, np.array([[1000.0]])), hidden)
+
+
 def test_hidden_joints_are_worse():
     pixels = _body(400.0, views=8)
     hidden = np.zeros(pixels.shape[:3], dtype=bool)

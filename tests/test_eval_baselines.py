@@ -14,7 +14,7 @@ from flex2anim.evaluation.ik_baseline import fit_skeleton
 from flex2anim.evaluation.suite import (
     MethodOutput, default_methods, evaluate_setting, made_worse, true_body_height, with_true_height,
 )
-from flex2anim.inference import scaled
+from flex2anim.refine import scaled
 from flex2anim.refine import Refinement
 from flex2anim.skeleton import DEFAULT_BONE_LENGTHS, NUM_JOINTS
 from flex2anim.evaluation.synthetic import synthetic_sample
@@ -137,7 +137,7 @@ def test_the_true_height_scales_the_points_as_body_height_scales_a_refinement():
     assert with_true_height(replace(output, body_height=truth), sample).points == pytest.approx(points)
     with pytest.raises(ValueError, match="body height"):
         with_true_height(replace(output, body_height=None), sample)
-    # What `run --body-height` does to a refinement (inference.scaled) scales its camera-frame points alike.
+    # What `run --body-height` does to a refinement (refine.scaled) scales its camera-frame points alike.
     views, frames = 2, 6
     rotations = Rotation.random(views * frames * NUM_JOINTS, random_state=1).as_matrix().reshape(frames, views, NUM_JOINTS, 3, 3)
     refinement = Refinement(

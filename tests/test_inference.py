@@ -16,12 +16,11 @@ from flex2anim.inference import (
     reconstruct_joints,
     reliable_frames,
     resolve_device,
-    scaled,
 )
 from flex2anim.kinematics import rest_height, rest_positions
 from flex2anim.motion import camera_poses
 from flex2anim.normalize import model_inputs, pixels_to_image_units
-from flex2anim.refine import Refinement
+from flex2anim.refine import Refinement, scaled
 from flex2anim.skeleton import DEFAULT_BONE_LENGTHS, FOOT_JOINTS, INPUT_INDICES, NUM_JOINTS, Skeleton
 
 WIDTH, HEIGHT, FOCAL_PX = 1080.0, 1920.0, 1500.0

@@ -26,7 +26,8 @@ from flex2anim.refine import (
 from flex2anim.rotations import rotvec_to_matrix
 from flex2anim.cleanup import foot_speeds
 from flex2anim.floor import heights_above_floor
-from flex2anim.skeleton import BONE_NAMES, INPUT_INDICES, INPUT_JOINT_NAMES, POINT_NAMES
+from flex2anim.kinematics import rest_height
+from flex2anim.skeleton import BONE_NAMES, INPUT_INDICES, INPUT_JOINT_NAMES, POINT_NAMES, TYPICAL_BODY_HEIGHT, Skeleton
 
 from _standin_flex import StandInFlex
 
@@ -317,7 +318,11 @@ def test_a_fit_facing_away_from_the_networks_reading_is_rejected() -> None:
     assert not rejected.refined
     assert any("degrees away from the network's reading" in note for note in rejected.notes)
     np.testing.assert_array_equal(rejected.root_rotations, network.root_rotations)
-    np.testing.assert_array_equal(rejected.bone_lengths, network.bone_lengths)
+    # The network's proportions, at the typical height (RefineOptions.body_height).
+    np.testing.assert_allclose(rejected.bone_lengths / network.bone_lengths, rejected.bone_lengths[0] / network.bone_lengths[0])
+    assert rest_height(Skeleton.from_bone_lengths(rejected.bone_lengths)) == pytest.approx(TYPICAL_BODY_HEIGHT)
+    np.testing.assert_array_equal(refine(network, keypoints, size.max(-1), 30.0, focal, 0,
+                                         replace(options, body_height=None)).bone_lengths, network.bone_lengths)
     np.testing.assert_array_equal(rejected.focal, focal)  # the focal lengths the network's answer assumed
     kept = refine(network, keypoints, size.max(-1), 30.0, focal, 0, RefineOptions(
         rig="static", focal_fixed=True, max_root_deviation_deg=180.0))

@@ -80,7 +80,8 @@ def test_several_outputs_at_once(tmp_path: Path, standin: None, capsys: pytest.C
 
 def test_the_body_height_is_reported_given_or_estimated(tmp_path: Path, standin: None, capsys: pytest.CaptureFixture) -> None:
     clip = _write(tmp_path / "walk.json", _clip_json(20))
-    for extra, expected in (([], "the network's estimate"), (["--body-height", "1.7"], "body 1.70 m tall, as given")):
+    for extra, expected in (([], "body 1.72 m tall, the middle of the heights the network was trained on"),
+                            (["--no-refine"], "the network's estimate"), (["--body-height", "1.7"], "body 1.70 m tall, as given")):
         code, _, stderr = _run([str(clip), "-o", str(tmp_path / "walk.bvh"), *extra], capsys)
         assert code == 0, stderr
         assert len([line for line in stderr.splitlines() if ": body " in line and expected in line]) == 1, stderr

@@ -203,14 +203,16 @@ def refinement_summary(reconstruction: "Reconstruction", clip: "KeypointClip") -
 
 
 def body_summary(reconstruction: "Reconstruction", given: bool) -> str:
-    """The skeleton's height, and whether it was given or is the network's guess."""
+    """The skeleton's height, and where it comes from: given, a typical height (the refinement's),
+    or the network's guess (its raw answer)."""
     from flex2anim.kinematics import rest_height
 
     height = rest_height(reconstruction.motion.skeleton)
     if given:
         return f"body {height:.2f} m tall, as given"
-    return (f"body {height:.2f} m tall, the network's estimate (cameras without calibration cannot measure size: "
-            "give --body-height when it is known)")
+    guess = ("the middle of the heights the network was trained on" if reconstruction.refinement is not None
+             else "the network's estimate")
+    return f"body {height:.2f} m tall, {guess} (cameras without calibration cannot measure size: give --body-height when it is known)"
 
 
 class _Staging:

@@ -16,6 +16,7 @@ from flex2anim.skeleton import (
     JOINT_MIRROR,
     JOINT_NAMES,
     POINT_PARENTS,
+    TRAINING_HEIGHT_RANGE,
     bone_lengths_to_offsets,
 )
 
@@ -40,7 +41,7 @@ class BoneLengthConfig:
         max_deviation: per-bone factors are clipped to ``1 +- max_deviation``.
     """
 
-    height_range: tuple[float, float] = (1.45, 2.0)
+    height_range: tuple[float, float] = TRAINING_HEIGHT_RANGE
     group_sigma: float = 0.05
     bone_sigma: float = 0.04
     max_deviation: float = 0.12

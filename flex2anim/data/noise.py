@@ -76,8 +76,8 @@ class NoiseConfig:
             other-side counterpart by which it is misplaced (one value per view and joint).
         occluded_drop_rate: extra dropout start probability per frame of a hidden joint.
         occluded_confidence: confidence multiplier of a hidden joint.
-        torso_half_width: the torso's half width (and half depth) in metres for
-            :func:`self_occluded`.
+        torso_half_width: the torso's half width (and half depth) for :func:`self_occluded`, as a
+            fraction of its length (pelvis to thorax; 0.13 m on the default skeleton's 0.48 m).
         confidence_range: a view's peak confidence runs from ``high`` (best quality factor)
             to ``low`` (worst), linearly in the log of the quality factor.
         confidence_peak_sigma: std of the view peak's own noise (then clipped to the range).
@@ -104,7 +104,7 @@ class NoiseConfig:
     occluded_pull: tuple[float, float] = (0.0, 0.6)
     occluded_drop_rate: float = 0.05
     occluded_confidence: float = 0.5
-    torso_half_width: float = 0.13
+    torso_half_width: float = 0.27
     confidence_range: tuple[float, float] = (0.5, 0.98)
     confidence_peak_sigma: float = 0.04
     confidence_floor: float = 0.3
@@ -135,25 +135,29 @@ def self_occluded(points: np.ndarray, pixels: np.ndarray, focal_px: np.ndarray,
     """``(K, T, N)`` bool: limb joints hidden behind the torso.
 
     The torso is the 2D segment from the pelvis to the thorax, widened to the larger of half
-    the 2D shoulder (or hip) distance and ``half_width`` metres at the torso's depth; a limb
-    joint (not pelvis, spine, thorax, neck/nose or head top) is hidden when it lies inside that
-    region in 2D and more than ``half_width`` metres behind the torso's centre.
+    the 2D shoulder (or hip) distance and its half width at its depth; a limb joint (not pelvis,
+    spine, thorax, neck/nose or head top) is hidden when it lies inside that region in 2D and more
+    than the half width behind the torso's centre. The half width is ``half_width`` times the
+    torso's 3D length, so the mask does not change when the whole scene is scaled about the
+    camera (the 2D does not): with a width in metres, how often a joint is hidden told the body's
+    absolute size, which no real detection tells.
 
     Args:
         points: ``(K, T, N, 3)`` camera-frame input joints, metres (z forward).
         pixels: ``(K, T, N, 2)`` their exact projections.
         focal_px: ``(K, T)`` focal lengths in pixels.
-        half_width: the torso's half width and half depth, metres.
+        half_width: the torso's half width and half depth, a fraction of its length (pelvis to thorax).
     """
     pelvis, thorax = pixels[..., _PELVIS, :], pixels[..., _THORAX, :]
     depth = points[..., list(_TORSO_CORNERS), 2].mean(-1)
+    half = half_width * np.linalg.norm(points[..., _THORAX, :] - points[..., _PELVIS, :], axis=-1)
     spans = [np.linalg.norm(pixels[..., a, :] - pixels[..., b, :], axis=-1) / 2.0 for a, b in _TORSO_PAIRS]
-    width = np.maximum(np.maximum(*spans), half_width * focal_px / np.maximum(depth, 1e-3))
+    width = np.maximum(np.maximum(*spans), half * focal_px / np.maximum(depth, 1e-3))
     axis = thorax - pelvis
     along = np.einsum("...nd,...d->...n", pixels - pelvis[..., None, :], axis) / np.maximum((axis**2).sum(-1), 1e-9)[..., None]
     nearest = pelvis[..., None, :] + np.clip(along, 0.0, 1.0)[..., None] * axis[..., None, :]
     inside = np.linalg.norm(pixels - nearest, axis=-1) < width[..., None]
-    behind = points[..., 2] > depth[..., None] + half_width
+    behind = points[..., 2] > (depth + half)[..., None]
     return inside & behind & _LIMBS
 
 

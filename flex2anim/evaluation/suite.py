@@ -120,7 +120,7 @@ def true_body_height(sample: Sample) -> float:
 def with_true_height(output: MethodOutput, sample: Sample) -> MethodOutput:
     """``output`` scaled to the sample's true body height: every camera-frame point times
     ``true / estimated`` height, as ``flex2anim run --body-height`` scales the skeleton, the root
-    tracks and the cameras (``flex2anim.inference.scaled``; rotations and every view's 2D unchanged)."""
+    tracks and the cameras (``flex2anim.refine.scaled``; rotations and every view's 2D unchanged)."""
     if output.body_height is None:
         raise ValueError("with_true_height needs an output with a body height")
     return replace(output, points=output.points * (true_body_height(sample) / output.body_height))
