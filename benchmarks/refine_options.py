@@ -7,7 +7,8 @@ threads: ``--threads 1`` gives 35.04 mm where the page's noisy static 4-view row
 one line per sample (the clip, MPJPE, PA-MPJPE, N-MPJPE, acceleration, foot skate, contact F1, camera rotation
 and focal errors, the toes' mean error (``toes``, mm: MPJPE has no toes), and its worst joint error in
 any frame); the ``all`` line has the toes' mean too, and the next the MPJPE with each sample's true body
-height given, as ``flex2anim run --body-height`` scales the result (the eval's "height given" row), then the
+height given, as ``flex2anim run --body-height`` scales the result (the eval's "height given" row; with
+``--set body_height=none``, the network's size kept, also how the result's heights follow the true ones), then the
 network alone's MPJPE on the same samples (the eval's "FLEX" row) and in how many samples the refinement is
 worse than the network by more than 1 mm (the issue asks that it never be).
 ``--frames`` makes longer samples than the page's 64 frames (2 s at 30 fps). As in `flex2anim eval`, the
@@ -44,16 +45,21 @@ from flex2anim.skeleton import POINT_NAMES
 COLUMNS = ("mpjpe", "pa_mpjpe", "n_mpjpe", "accel", "skate", "contact_f1", "cam_rot", "focal")
 
 
-def parse_settings(items: list[str]) -> dict[str, float | int | bool | str]:
-    """``["name=value", ...]`` as :class:`RefineOptions` keyword arguments, each value of the field's type."""
+def parse_settings(items: list[str]) -> dict[str, float | int | bool | str | None]:
+    """``["name=value", ...]`` as :class:`RefineOptions` keyword arguments, each value of the field's type
+    (``none`` for a field that may be ``None``, e.g. ``body_height=none``: the network's size kept)."""
     types = {f.name: type(f.default) for f in fields(RefineOptions)}
-    out: dict[str, float | int | bool | str] = {}
+    optional = {f.name for f in fields(RefineOptions) if "None" in str(f.type)}
+    out: dict[str, float | int | bool | str | None] = {}
     for item in items:
         name, sep, value = item.partition("=")
         if not sep or name not in types:
             raise SystemExit(f"--set {item!r}: expected name=value with name one of {', '.join(types)}")
         kind = types[name]
-        out[name] = value.lower() in ("1", "true", "yes") if kind is bool else kind(value) if kind in (int, float, str) else float(value)
+        if name in optional and value.lower() == "none":
+            out[name] = None
+        else:
+            out[name] = value.lower() in ("1", "true", "yes") if kind is bool else kind(value) if kind in (int, float, str) else float(value)
     return out
 
 
@@ -103,7 +109,10 @@ def main() -> None:
     toes = [toe_error_mm(output, sample) for output, sample in zip(outputs, samples)]
     print("  all: " + ", ".join(f"{key} {values[key]:.2f}" for key in COLUMNS) + f", toes {np.mean(toes):.1f}")
     given = suite.score([suite.with_true_height(output, sample) for output, sample in zip(outputs, samples)], samples)
-    print(f"  the true body height given (--body-height): mpjpe {given['mpjpe']:.2f}, accel {given['accel']:.2f}")
+    heights = np.array([output.body_height for output in outputs])
+    true = np.array([suite.true_body_height(sample) for sample in samples])
+    follows = f", the result's heights against the true ones r {np.corrcoef(heights, true)[0, 1]:.2f}" if heights.std() > 1e-9 else ""
+    print(f"  the true body height given (--body-height): mpjpe {given['mpjpe']:.2f}, accel {given['accel']:.2f}{follows}")
     worse = suite.made_worse(suite.sample_mpjpe(network, samples), suite.sample_mpjpe(outputs, samples))
     print(f"  the network alone: mpjpe {suite.score(network, samples)['mpjpe']:.2f}; the refinement worse than it by more "
           f"than {suite.WORSE_MM:g} mm in {worse} of {len(samples)} samples")

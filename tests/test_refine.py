@@ -523,6 +523,8 @@ def test_refine_options_are_checked() -> None:
         RefineOptions(rig=("static", "moving")).rigs_for(3)
     with pytest.raises(InputError):
         RefineOptions(time_budget=0.0)
+    with pytest.raises(InputError, match="body height"):
+        RefineOptions(body_height=0.0)
 
 
 
