@@ -111,7 +111,7 @@ def main() -> None:
     given = suite.score([suite.with_true_height(output, sample) for output, sample in zip(outputs, samples)], samples)
     heights = np.array([output.body_height for output in outputs])
     true = np.array([suite.true_body_height(sample) for sample in samples])
-    follows = f", the result's heights against the true ones r {np.corrcoef(heights, true)[0, 1]:.2f}" if heights.std() > 1e-9 else ""
+    follows = f", the result's heights against the true ones r {np.corrcoef(heights, true)[0, 1]:.2f}" if heights.std() > 1e-4 else ""
     print(f"  the true body height given (--body-height): mpjpe {given['mpjpe']:.2f}, accel {given['accel']:.2f}{follows}")
     worse = suite.made_worse(suite.sample_mpjpe(network, samples), suite.sample_mpjpe(outputs, samples))
     print(f"  the network alone: mpjpe {suite.score(network, samples)['mpjpe']:.2f}; the refinement worse than it by more "
