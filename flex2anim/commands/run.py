@@ -338,7 +338,8 @@ def write_outputs(
 @click.option("--sequence", help="Which video's frames to read where a folder or file holds several (see the error listing them).")
 @click.option("--focal", help="Focal length in image units (f_px / max(w, h)), one or one per view comma-separated; default 1.0.")
 @click.option("--body-height", type=float, metavar="METRES",
-              help="The person's standing height: scales the whole result to it (cameras cannot measure absolute size); default: the network's estimate.")
+              help="The person's standing height: scales the whole result to it (cameras cannot measure absolute size); "
+                   "default: 1.725 m, the middle of the training heights (the network's estimate with --no-refine).")
 @click.option("--reference-view", help="View (name or index) that defines the world frame; default: the most confident.")
 @click.option("--root-motion", type=click.Choice(["world", "in-place"]), default="world", show_default=True,
               help="in-place removes the horizontal root translation.")
