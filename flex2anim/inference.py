@@ -26,10 +26,10 @@ from flex2anim.arrays import tensor_to_numpy
 from flex2anim.cleanup import CleanupOptions, contact_labels, lift_above_floor, remove_foot_skate, smooth_motion_rotations
 from flex2anim.errors import InputError
 from flex2anim.floor import sole_heights
-from flex2anim.kinematics import rest_height, skeleton_points_chunked
+from flex2anim.kinematics import skeleton_points_chunked
 from flex2anim.motion import CameraTracks, Motion
 from flex2anim.normalize import CENTRE_CHANNELS, DEFAULT_FOCAL, model_inputs, pixels_to_image_units
-from flex2anim.refine import NetworkAnswer, Refinement, RefineOptions, refine, scaled
+from flex2anim.refine import NetworkAnswer, Refinement, RefineOptions, refine, scaled_to_height
 from flex2anim.resample import resample_outputs, to_model_rate
 from flex2anim.rotations import matrix_to_quat, quat_make_continuous
 from flex2anim.skeleton import FOOT_JOINTS, INPUT_JOINT_NAMES, MIN_BONE_LENGTH, NUM_BONES, NUM_JOINTS, Skeleton
@@ -492,8 +492,8 @@ def reconstruct_joints(
                          root_rotations=refinement.root_rotations, root_positions=refinement.root_positions,
                          contacts=refinement.contacts)
     if options.body_height is not None:
-        scale = options.body_height / rest_height(Skeleton.from_bone_lengths(answer.bone_lengths.astype(np.float64)))
-        answer, refinement = scaled(answer, scale), None if refinement is None else scaled(refinement, scale)
+        answer = scaled_to_height(answer, options.body_height)
+        refinement = None if refinement is None else scaled_to_height(refinement, options.body_height)
     return answer_to_motion(answer, tuple(view_names), fps, reference, options, refinement)
 
 

@@ -1011,6 +1011,9 @@ def refine(
             in metres)`` in the reference camera's frame (x right, y down, z forward); like the
             others it is kept only where it explains the 2D best.
 
+    The result (the network's answer too, where the fit is rejected or fails) is scaled to
+    ``options.body_height`` (:func:`scaled_to_height`; ``None`` keeps the network's size).
+
     While it runs, numpy's and scipy's BLAS are held to one thread, process-wide (``threadpoolctl``).
     """
     # numpy's and scipy's BLAS run one thread here: their small solves gain nothing from more, and
@@ -1032,9 +1035,7 @@ def refine(
         rigs = tuple("moving" if r == "moving" else "static" for r in options.rigs_for(views))
         result = _network_result(answer, reference, focal, rigs, raw_px, (), time.perf_counter() - start,
                                  (f"refinement failed: {failure}; the network's answer is used",))
-    if options.body_height is None:
-        return result
-    return scaled(result, options.body_height / rest_height(Skeleton.from_bone_lengths(result.bone_lengths.astype(np.float64))))
+    return result if options.body_height is None else scaled_to_height(result, options.body_height)
 
 
 _Scalable = TypeVar("_Scalable", NetworkAnswer, Refinement)
@@ -1047,6 +1048,11 @@ def scaled(answer: _Scalable, scale: float) -> _Scalable:
     if isinstance(answer, Refinement):
         changes["camera_positions"] = answer.camera_positions * scale
     return replace(answer, **changes)
+
+
+def scaled_to_height(answer: _Scalable, height: float) -> _Scalable:
+    """``answer`` :func:`scaled` so that its skeleton's T-pose is ``height`` metres tall (toes to head top)."""
+    return scaled(answer, height / rest_height(Skeleton.from_bone_lengths(answer.bone_lengths.astype(np.float64))))
 
 
 def _observations(keypoints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

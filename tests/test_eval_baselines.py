@@ -14,8 +14,7 @@ from flex2anim.evaluation.ik_baseline import fit_skeleton
 from flex2anim.evaluation.suite import (
     MethodOutput, default_methods, evaluate_setting, made_worse, true_body_height, with_true_height,
 )
-from flex2anim.refine import scaled
-from flex2anim.refine import Refinement
+from flex2anim.refine import Refinement, scaled
 from flex2anim.skeleton import DEFAULT_BONE_LENGTHS, NUM_JOINTS
 from flex2anim.evaluation.synthetic import synthetic_sample
 from flex2anim.triangulation import projection_matrices, triangulate

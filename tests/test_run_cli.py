@@ -16,7 +16,7 @@ import flex2anim.inference
 import flex2anim.model.checkpoint
 from _standin_flex import StandInFlex
 from flex2anim.cli import main
-from flex2anim.skeleton import H36M_INDICES, Skeleton
+from flex2anim.skeleton import H36M_INDICES, TYPICAL_BODY_HEIGHT, Skeleton
 from flex2anim.kinematics import rest_positions
 
 REPO = Path(__file__).resolve().parents[1]
@@ -80,11 +80,14 @@ def test_several_outputs_at_once(tmp_path: Path, standin: None, capsys: pytest.C
 
 def test_the_body_height_is_reported_given_or_estimated(tmp_path: Path, standin: None, capsys: pytest.CaptureFixture) -> None:
     clip = _write(tmp_path / "walk.json", _clip_json(20))
-    for extra, expected in (([], "body 1.72 m tall, the middle of the heights the network was trained on"),
+    for extra, expected in (([], "m tall, the middle of the heights the network was trained on"),
                             (["--no-refine"], "the network's estimate"), (["--body-height", "1.7"], "body 1.70 m tall, as given")):
         code, _, stderr = _run([str(clip), "-o", str(tmp_path / "walk.bvh"), *extra], capsys)
         assert code == 0, stderr
-        assert len([line for line in stderr.splitlines() if ": body " in line and expected in line]) == 1, stderr
+        lines = [line for line in stderr.splitlines() if ": body " in line and expected in line]
+        assert len(lines) == 1, stderr
+        if not extra:  # 1.725 m, printed 1.72 or 1.73 as the last bit falls
+            assert abs(float(lines[0].split(": body ")[1].split(" m tall")[0]) - TYPICAL_BODY_HEIGHT) <= 0.0051, lines
 
 
 def test_per_camera_outputs(tmp_path: Path, standin: None, capsys: pytest.CaptureFixture) -> None:
