@@ -18,11 +18,11 @@ from flex2anim.camera import look_at, project, world_to_camera
 from flex2anim.evaluation.synthetic import synthetic_sample
 from flex2anim.inference import RunOptions, image_unit_keypoints, reconstruct_joints
 from flex2anim.contact_evidence import FLOOR_HEIGHT_NOISE, contacts_given_measurements
-from flex2anim.refine import (
-    NetworkAnswer, RefineOptions, _facing_doubt, _pair_doubt, _hat_basis, _pose_change_mm, _same_cameras, _smoothed_output, _up_hint,
-    body_points,
-    refine,
-)
+from flex2anim.refine import NetworkAnswer, RefineOptions, body_points, refine
+from flex2anim.refine.body_fit import _hat_basis, _smoothed_output
+from flex2anim.refine.calibration import _agreed_points, _point_tie, _up_hint
+from flex2anim.refine.checks import _facing_doubt, _pair_doubt, _pose_change_mm
+from flex2anim.refine.rig import _same_cameras
 from flex2anim.rotations import rotvec_to_matrix
 from flex2anim.cleanup import foot_speeds
 from flex2anim.floor import heights_above_floor
@@ -585,7 +585,6 @@ def test_no_refine_reproduces_the_output_from_before_the_refinement(tmp_path) ->
 
 
 def test_the_tie_to_the_calibrated_joints_is_loose_only_where_the_views_leave_a_direction_open() -> None:
-    from flex2anim.refine import _point_tie
 
     options = RefineOptions()
     rotation = torch.as_tensor(Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix())
@@ -632,7 +631,6 @@ def test_a_joint_caught_by_an_outlier_view_returns_to_the_views_that_agree() -> 
     """Three views of a moving joint; for three frames view 1 sees it where a wrong point on view
     2's ray projects, and the bundle's joint sits at that wrong point (views 1 and 2 fit it, view 3
     does not): the consensus moves it back, the other frames stay as they were."""
-    from flex2anim.refine import _agreed_points
 
     track = _AGREEMENT_TRACK
     uv = _seen_from_three_views(track)
@@ -655,7 +653,6 @@ def test_a_joint_left_fitting_one_view_moves_to_the_two_that_agree_near_its_trac
     that view alone, while views 0 and 1 agree on the track: the consensus of those two moves it
     back (a pair agreeing, nearer the track: at the clip's ends the track is its neighbours', not
     the frame's own), the other frames stay, and the bundle's points are left as they were."""
-    from flex2anim.refine import _agreed_points
 
     track = _AGREEMENT_TRACK
     wrong = track.copy()
