@@ -75,6 +75,11 @@ from flex2anim.refine.checks import (
 
 __all__ = ["RIGS", "NetworkAnswer", "RefineOptions", "Refinement", "body_points", "refine", "scaled", "scaled_to_height"]
 
+#: Principal points are estimated only with at least this many views: two views' 2D fix their
+#: relative geometry only up to 7 numbers (a fundamental matrix), so an offset trades with a turn
+#: (2 noisy views, seed 0: 72.1 -> 72.9 mm static, 69.6 -> 71.0 moving with them estimated).
+MIN_PRINCIPAL_VIEWS = 3
+
 
 def refine(
     answer: NetworkAnswer,
@@ -355,12 +360,6 @@ def _adopted(calibration: _Problem, cam_rot: np.ndarray, cam_pos: np.ndarray, ne
     cam_rot[:] = tensor_to_numpy(calibration.cam_rot0)
     cam_pos[:] = tensor_to_numpy(calibration.cam_pos0)
     return label, calibration, tensor_to_numpy(calibration.focal0), replace(network, bone_lengths=tensor_to_numpy(calibration.bones0))
-
-
-#: Principal points are estimated only with at least this many views: two views' 2D fix their
-#: relative geometry only up to 7 numbers (a fundamental matrix), so an offset trades with a turn
-#: (2 noisy views, seed 0: 72.1 -> 72.9 mm static, 69.6 -> 71.0 moving with them estimated).
-MIN_PRINCIPAL_VIEWS = 3
 
 
 def _windows(frames: int, chunk: int, overlap: int) -> list[tuple[int, int, int, int]]:
