@@ -44,7 +44,7 @@ import numpy as np
 from flex2anim.atomic import atomic_write
 from flex2anim.errors import InputError
 from flex2anim.motion import CameraTracks, Motion, camera_frame_points, camera_poses
-from flex2anim.rotations import matrix_to_quat, quat_to_matrix
+from flex2anim.rotations import matrix_to_quat, nearest_rotation, quat_to_matrix
 from flex2anim.skeleton import H36M_POINTS, Skeleton
 
 MOTION_KEYS: tuple[str, ...] = (
@@ -139,10 +139,7 @@ def _camera_arrays(motion: Motion) -> dict[str, np.ndarray]:
 
 def _rotation_between_point_sets(source: np.ndarray, target: np.ndarray) -> np.ndarray:
     """``(..., 3, 3)`` rotations ``R`` minimising ``|target - R @ source|`` over ``(..., N, 3)`` point sets (Kabsch)."""
-    u, _, vt = np.linalg.svd(np.einsum("...ni,...nj->...ij", target, source))
-    flip = np.ones(u.shape[:-1])
-    flip[..., -1] = np.sign(np.linalg.det(u @ vt))
-    return (u * flip[..., None, :]) @ vt
+    return nearest_rotation(np.einsum("...ni,...nj->...ij", target, source))
 
 
 def _numbers(arrays: Mapping[str, Any], key: str, path: str | Path) -> np.ndarray:

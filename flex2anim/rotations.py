@@ -329,6 +329,27 @@ def rotation_angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.degrees(np.arctan2(np.linalg.norm(skew, axis=-1) / 2.0, cos))
 
 
+def nearest_rotation(matrices: Array) -> Array:
+    """``(..., 3, 3)`` the rotation nearest to each ``(..., 3, 3)`` matrix in the Frobenius norm:
+    ``U diag(1, 1, det(U V^T)) V^T`` of its SVD ``U S V^T`` (reflections excluded; what rotation
+    averaging, Kabsch fits and the re-orthonormalisation of blended rotations need).
+
+    numpy in, numpy out (numpy's SVD); a tensor in, a tensor out (torch's, differentiable).
+    """
+    if is_tensor(matrices):
+        import torch
+
+        _check_last(matrices, (3, 3), "matrices")
+        u, _, vt = torch.linalg.svd(matrices)
+        d = torch.sign(torch.linalg.det(u @ vt))
+        return torch.cat([u[..., :2], u[..., 2:] * d[..., None, None]], dim=-1) @ vt
+    matrices = _as_float_array(matrices)
+    _check_last(matrices, (3, 3), "matrices")
+    u, _, vt = np.linalg.svd(matrices)
+    u[..., :, -1] *= np.sign(np.linalg.det(u @ vt))[..., None]
+    return u @ vt
+
+
 def procrustes_align(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
     """Similarity transform (scale, rotation, translation) of each ``pred`` pose onto ``gt``.
 

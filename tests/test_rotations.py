@@ -128,3 +128,22 @@ def test_inverse_right_jacobian_is_the_first_order_change_of_the_log() -> None:
         step = 1e-6 * rng.normal(size=3)
         moved = (Rotation.from_rotvec(w) * Rotation.from_rotvec(step)).as_rotvec()
         np.testing.assert_allclose(moved - w, rotvec_to_inverse_right_jacobian(w) @ step, atol=1e-11)
+
+
+def test_nearest_rotation_projects_onto_rotations(rots):
+    """A rotation is its own nearest; a perturbed, scaled one comes back a rotation near it (the
+    orthogonal polar factor); a reflection gives a rotation, not itself; numpy and torch agree."""
+    exact = rots.as_matrix()
+    np.testing.assert_allclose(R.nearest_rotation(exact), exact, atol=1e-12)
+    noisy = 2.0 * exact + 0.01 * np.random.default_rng(0).normal(size=exact.shape)
+    nearest = R.nearest_rotation(noisy)
+    np.testing.assert_allclose(nearest @ np.swapaxes(nearest, -1, -2), np.broadcast_to(np.eye(3), exact.shape), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(nearest), 1.0, atol=1e-12)
+    assert R.rotation_angle_deg(nearest, exact).max() < 1.0
+    reflected = exact * np.array([1.0, 1.0, -1.0])
+    assert np.allclose(np.linalg.det(R.nearest_rotation(reflected)), 1.0)
+    from_torch = R.nearest_rotation(torch.as_tensor(noisy))
+    assert isinstance(from_torch, torch.Tensor)
+    np.testing.assert_allclose(from_torch.numpy(), nearest, atol=1e-12)
+    with pytest.raises(ValueError, match="matrices must have shape"):
+        R.nearest_rotation(np.eye(4))

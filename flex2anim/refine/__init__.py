@@ -60,11 +60,12 @@ from threadpoolctl import threadpool_limits
 
 from flex2anim.arrays import tensor_to_numpy
 from flex2anim.kinematics import rest_height
+from flex2anim.rotations import nearest_rotation
 from flex2anim.skeleton import Skeleton
 from flex2anim.refine.body import body_points
 from flex2anim.refine.options import RIGS, NetworkAnswer, Refinement, RefineOptions
 from flex2anim.refine.problem import (
-    _initial_world, _medians_px, _network_points, _orthonormalise, _problem, _Problem, _rigid_fit, _slice_answer, _window_problem,
+    _initial_world, _medians_px, _network_points, _problem, _Problem, _rigid_fit, _slice_answer, _window_problem,
 )
 from flex2anim.refine.calibration import _calibrated, _calibration_cost, _epipolar_cameras, _point_residuals
 from flex2anim.refine.body_fit import _fit_body, _raw_reprojection, _squared_from_tracks
@@ -403,7 +404,7 @@ def _blend(out: dict, result: dict, window: tuple[int, int, int, int], frames: i
         old = target[start:end].astype(np.float64)
         mixed = np.where((np.arange(end - start) < overlap).reshape(shape), old * (1 - fade.reshape(shape)) + new * fade.reshape(shape), new)
         if key in ("local", "root_rot_cam", "cam_rot") and overlap:
-            mixed[:overlap] = _orthonormalise(mixed[:overlap])
+            mixed[:overlap] = nearest_rotation(mixed[:overlap])
         target[start:end] = mixed
     out["_filled"] = end
 

@@ -8,6 +8,7 @@ import numpy as np
 import torch
 
 from flex2anim.kinematics import end_site_positions, forward_kinematics
+from flex2anim.rotations import nearest_rotation
 from flex2anim.skeleton import END_SITE_PARENTS, NUM_JOINTS, PARENTS, bone_lengths_to_offsets
 
 
@@ -45,8 +46,4 @@ def chordal_mean(rotations: np.ndarray, weights: np.ndarray | None = None, axis:
     rotations = np.moveaxis(np.asarray(rotations, dtype=np.float64), axis, 0)
     w = np.ones(rotations.shape[0]) if weights is None else np.moveaxis(np.asarray(weights, dtype=np.float64), axis, 0)
     w = w.reshape(w.shape + (1,) * (rotations.ndim - w.ndim))
-    mean = (rotations * w).sum(0)
-    u, _, vt = np.linalg.svd(mean)
-    d = np.sign(np.linalg.det(u @ vt))
-    u[..., :, -1] *= d[..., None]
-    return u @ vt
+    return nearest_rotation((rotations * w).sum(0))

@@ -23,7 +23,7 @@ from flex2anim.contact_evidence import FOOT_SPEED_NOISE, RESTING_SPEED, contacts
 from flex2anim.epipolar import estimate_cameras
 from flex2anim.floor import heights_above_floor, spine_up
 from flex2anim.kinematics import end_site_positions, forward_kinematics
-from flex2anim.rotations import rotation_between
+from flex2anim.rotations import nearest_rotation, rotation_between
 from flex2anim.triangulation import consensus_triangulation, projection_matrices, reprojection_errors, triangulate
 from flex2anim.skeleton import (
     BONE_NAMES, END_SITE_PARENTS, INPUT_INDICES, INPUT_JOINT_NAMES, INPUT_POINTS, JOINT_NAMES, NUM_JOINTS, PARENTS, POINT_NAMES, bone_lengths_to_offsets,
@@ -390,10 +390,7 @@ def _align_bodies(body: torch.Tensor, points: torch.Tensor, weight: torch.Tensor
     mb = (w * body).sum(1) / w.sum(1)
     mp = (w * points).sum(1) / w.sum(1)
     cov = ((points - mp[:, None]) * w).transpose(1, 2) @ (body - mb[:, None])
-    u, _, vt = torch.linalg.svd(cov)
-    d = torch.sign(torch.linalg.det(u @ vt))
-    u = torch.cat([u[..., :2], u[..., 2:] * d[:, None, None]], dim=-1)
-    rotation = u @ vt
+    rotation = nearest_rotation(cov)
     return rotation, mp - (rotation @ mb[..., None])[..., 0]
 
 

@@ -10,6 +10,7 @@ import numpy as np
 import torch
 
 from flex2anim.camera import root_tracks_to_cameras
+from flex2anim.rotations import nearest_rotation
 from flex2anim.skeleton import INPUT_INDICES
 from flex2anim.refine.body import body_points, chordal_mean, root_frame_rotations
 from flex2anim.refine.options import NetworkAnswer
@@ -106,15 +107,8 @@ def _rigid_fit(source: np.ndarray, target: np.ndarray, weight: np.ndarray) -> tu
     ``(..., 3)`` point sets with ``(...)`` weights (Kabsch)."""
     x, y, w = source.reshape(-1, 3), target.reshape(-1, 3), weight.reshape(-1) + 1e-9
     mx, my = (w[:, None] * x).sum(0) / w.sum(), (w[:, None] * y).sum(0) / w.sum()
-    rotation = _orthonormalise(((y - my) * w[:, None]).T @ (x - mx))
+    rotation = nearest_rotation(((y - my) * w[:, None]).T @ (x - mx))
     return rotation, my - rotation @ mx
-
-
-def _orthonormalise(matrices: np.ndarray) -> np.ndarray:
-    u, _, vt = np.linalg.svd(matrices)
-    d = np.sign(np.linalg.det(u @ vt))
-    u[..., :, -1] *= d[..., None]
-    return u @ vt
 
 
 def _window_problem(answer: NetworkAnswer, uv: np.ndarray, confidence: np.ndarray, pixel_scale: np.ndarray,
