@@ -63,7 +63,7 @@ from flex2anim.kinematics import rest_height
 from flex2anim.rotations import nearest_rotation
 from flex2anim.skeleton import Skeleton
 from flex2anim.refine.body import body_points
-from flex2anim.refine.options import RIGS, NetworkAnswer, Refinement, RefineOptions
+from flex2anim.refine.options import NetworkAnswer, Refinement, RefineOptions
 from flex2anim.refine.problem import (
     _initial_world, _medians_px, _network_points, _problem, _Problem, _rigid_fit, _slice_answer, _window_problem,
 )
@@ -74,7 +74,7 @@ from flex2anim.refine.checks import (
     _bad_views, _facing_doubt, _network_misfit_mm, _network_result, _pair_doubt, _pose_change_mm, _root_deviation_deg,
 )
 
-__all__ = ["RIGS", "NetworkAnswer", "RefineOptions", "Refinement", "body_points", "refine", "scaled", "scaled_to_height"]
+__all__ = ["NetworkAnswer", "RefineOptions", "Refinement", "body_points", "refine", "scaled", "scaled_to_height"]
 
 #: Principal points are estimated only with at least this many views: two views' 2D fix their
 #: relative geometry only up to 7 numbers (a fundamental matrix), so an offset trades with a turn
